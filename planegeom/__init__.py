@@ -1,0 +1,68 @@
+"""planegeom: two-view relative pose and planar reconstruction from 3D plane correspondences.
+
+The geometry-first core (numpy / scipy; never torch). Conventions, used everywhere:
+
+* camera frames: OpenCV (x right, y down, z forward), metres;
+* a plane is a unit normal n and an offset d > 0 with ``n . X = d``, n pointing from the camera
+  towards the plane; batched as normals (..., M, 3) and offsets (..., M);
+* the relative pose is ``cam2_from_cam1 = (R, t)``: ``X2 = R X1 + t``; warping a view-1 plane into
+  view 2 gives ``n' = R n`` and the signed offset ``d' = d + n' . t``;
+* quaternions are (w, x, y, z); the official / SparsePlanes Habitat frames are converted only in
+  ``planegeom.adapters``.
+"""
+
+from ._version import __version__
+from .adapters import (
+    HABITAT_FLIP,
+    planes_from_nd,
+    planes_to_nd,
+    pose_from_habitat,
+    pose_from_official,
+    pose_to_habitat,
+    pose_to_official,
+)
+from .costs import plane_costs
+from .fusion import fuse_avg, fuse_max_score, fuse_min_cost, fuse_soft
+from .matching import assignment_pairs, geometric_affinity, geometric_distances, mutual_matches, sinkhorn
+from .metrics import (
+    PoseSummary,
+    format_pose_table,
+    pose_summary,
+    quaternion_error_deg,
+    rotation_error_deg,
+    translation_error_m,
+)
+from .oneplane import (
+    FUSIONS,
+    HypothesisGenerator,
+    HypothesisScorer,
+    OnePlaneOptions,
+    OnePlaneResult,
+    SoftInlierScorer,
+    analytic_hypotheses,
+    oneplane_ransac,
+)
+from .planes import DEFAULT_RANK_TOL, PlaneSet, canonical_planes, normal_rank, warp_planes
+from .pose import Pose
+from .random_pairs import RandomPairs, RandomPairsConfig, random_pairs
+from .ransac import RansacOptions, RansacResult, ransac_planes
+from .rotations import (
+    matrix_to_quat_wxyz,
+    project_to_so3,
+    quat_wxyz_to_matrix,
+    rotation_angle_deg,
+    rotation_between,
+    rotation_mean,
+)
+from .solvers import (
+    PlanePoseFit,
+    RotationFit,
+    TranslationFit,
+    one_plane_hypothesis,
+    relpose_3pl,
+    relpose_closed_form,
+    relpose_rotation_from_normals,
+    relpose_translation_from_offsets,
+)
+
+__all__ = [name for name in dir() if not name.startswith("_")]

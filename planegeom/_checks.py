@@ -1,0 +1,198 @@
+"""Input validation shared by every public function: each failure is a ValueError naming the argument.
+
+Tolerances (documented once, used everywhere):
+
+* unit normals: ``| ||n|| - 1 | <= 1e-6`` for float64 input, ``1e-5`` for lower precision input;
+* rotations: ``max |R^T R - I| <= 1e-6`` (float64) or ``1e-5`` (lower precision), and ``det R > 0``;
+* quaternions: ``| ||q|| - 1 | <= 1e-5`` unless the caller asks for normalisation.
+
+Arrays are returned as float64 (float32 and integer input is accepted and converted).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+UNIT_TOL_F64 = 1e-6
+UNIT_TOL_LOW = 1e-5
+QUAT_TOL = 1e-5
+
+
+def _tolerance(x) -> float:
+    dtype = getattr(x, "dtype", None)
+    if dtype is not None and dtype.kind == "f" and dtype.itemsize < 8:
+        return UNIT_TOL_LOW
+    return UNIT_TOL_F64
+
+
+def as_float(x, name: str, *, trailing: tuple[int, ...] = (), min_ndim: int | None = None) -> np.ndarray:
+    """Convert ``x`` to a finite float64 array whose last dimensions are ``trailing``."""
+    try:
+        arr = np.asarray(x)
+    except Exception as exc:  # pragma: no cover - numpy raises on ragged input
+        raise ValueError(f"{name}: not convertible to an array ({exc})") from None
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
+    out = arr.astype(np.float64, copy=False)
+    want_ndim = len(trailing) if min_ndim is None else max(min_ndim, len(trailing))
+    if out.ndim < want_ndim or (trailing and out.shape[out.ndim - len(trailing):] != trailing):
+        shape = "(..., " + ", ".join(map(str, trailing)) + ")" if trailing else f"at least {want_ndim}-D"
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return out
+
+
+def unit_vectors(x, name: str) -> np.ndarray:
+    """Finite float64 array of shape (..., 3) whose rows have unit norm (tolerance above)."""
+    out = as_float(x, name, trailing=(3,))
+    norms = np.sqrt(np.einsum("...i,...i->...", out, out))
+    bad = np.abs(norms - 1.0) > _tolerance(np.asarray(x))
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        worst = norms[idx]
+        what = "zero normal" if worst < 1e-12 else f"norm {worst:.6g}"
+        raise ValueError(f"{name}: expected unit vectors, got {what} at index {idx}")
+    return out
+
+
+def positive(x, name: str) -> np.ndarray:
+    """Finite float64 array with every entry > 0 (plane offsets, distances, scales)."""
+    out = as_float(x, name)
+    if np.any(out <= 0):
+        idx = tuple(int(i) for i in np.argwhere(out <= 0)[0])
+        raise ValueError(f"{name}: expected positive values, got {out[idx]:.6g} at index {idx}")
+    return out
+
+
+def rotations(x, name: str) -> np.ndarray:
+    """Finite float64 array of shape (..., 3, 3) of proper rotations (orthonormal, det +1)."""
+    out = as_float(x, name, trailing=(3, 3))
+    err = np.abs(np.swapaxes(out, -1, -2) @ out - np.eye(3)).max(axis=(-2, -1)) if out.size else np.zeros(0)
+    tol = _tolerance(np.asarray(x))
+    if np.any(err > tol):
+        idx = tuple(int(i) for i in np.argwhere(err > tol)[0])
+        raise ValueError(f"{name}: not orthonormal (max |R^T R - I| = {err[idx]:.3g}) at index {idx}")
+    # For an orthonormal matrix det = ±1; the triple product of its rows gives the sign cheaply.
+    det = np.einsum("...i,...i->...", out[..., 0, :], np.cross(out[..., 1, :], out[..., 2, :]))
+    if np.any(det <= 0):
+        idx = tuple(int(i) for i in np.argwhere(det <= 0)[0])
+        raise ValueError(f"{name}: determinant is not +1 (a reflection) at index {idx}")
+    return out
+
+
+def mask(x, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Boolean array broadcastable to ``shape``, returned broadcast to it."""
+    arr = np.asarray(x)
+    if arr.dtype != np.bool_:
+        raise ValueError(f"{name}: expected a boolean mask, got dtype {arr.dtype}")
+    try:
+        return np.broadcast_to(arr, shape)
+    except ValueError:
+        raise ValueError(f"{name}: shape {arr.shape} does not broadcast to {shape}") from None
+
+
+def weights(x, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Non-negative finite float64 weights broadcast together with ``shape`` (extra batch dimensions allowed)."""
+    out = as_float(x, name)
+    if np.any(out < 0):
+        raise ValueError(f"{name}: weights must be non-negative")
+    try:
+        return np.broadcast_to(out, np.broadcast_shapes(out.shape, shape))
+    except ValueError:
+        raise ValueError(f"{name}: shape {out.shape} does not broadcast to {shape}") from None
+
+
+def lead_shape(**arrays_and_cores) -> tuple[int, ...]:
+    """Broadcast the leading (batch) shapes of several arrays.
+
+    Call as ``lead_shape(normals=(arr, 2), R=(arr, 2))``: each value is the array and the number of
+    trailing core dimensions that do not take part in broadcasting.
+    """
+    shapes = {}
+    for name, (arr, core) in arrays_and_cores.items():
+        shapes[name] = arr.shape[: arr.ndim - core]
+    try:
+        return np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        desc = ", ".join(f"{k} {v}" for k, v in shapes.items())
+        raise ValueError(f"batch shapes do not broadcast: {desc}") from None
+
+
+def same_count(name_a: str, a: np.ndarray, axis_a: int, name_b: str, b: np.ndarray, axis_b: int) -> None:
+    """Check that two arrays agree on the size of a core axis (e.g. number of correspondences)."""
+    if a.shape[axis_a] != b.shape[axis_b]:
+        raise ValueError(
+            f"{name_a} and {name_b} disagree: {a.shape[axis_a]} vs {b.shape[axis_b]} entries "
+            f"(shapes {a.shape} and {b.shape})"
+        )
+
+
+def option(value, name: str, choices) -> str:
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {sorted(choices)}, got {value!r}")
+    return value
+
+
+def finite_scalar(x, name: str, *, positive_only: bool = False, nonneg: bool = False) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number, got {x!r}") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{name}: expected a finite number, got {v}")
+    if positive_only and v <= 0:
+        raise ValueError(f"{name}: expected a positive number, got {v}")
+    if nonneg and v < 0:
+        raise ValueError(f"{name}: expected a non-negative number, got {v}")
+    return v
+
+
+_PLANE_FILL = {"normal": np.array([0.0, 0.0, 1.0]), "offset": 1.0}
+
+
+def correspondences(valid=None, **planes):
+    """Validate the arrays of M plane correspondences; padding rows (valid False) are not checked.
+
+    Keywords name the arrays: normals are ``n1``/``n2`` (..., M, 3) and must be unit, offsets are
+    ``d1``/``d2`` (..., M) and must be positive; ``valid`` is an optional (..., M) bool mask.
+    Returns (dict of float64 arrays broadcast to a common batch shape, valid mask (..., M)).
+    Padding rows are replaced by the plane z = 1, so downstream arithmetic stays finite.
+    """
+    arrays, cores = {}, {}
+    M = None
+    for name, x in planes.items():
+        if x is None:
+            continue
+        is_normal = name.startswith("n")
+        arr = as_float(x, name, trailing=(3,) if is_normal else (), min_ndim=2 if is_normal else 1)
+        count = arr.shape[-2] if is_normal else arr.shape[-1]
+        if M is None:
+            M, first = count, name
+        elif count != M:
+            raise ValueError(f"{name} and {first} disagree on the number of correspondences: {count} vs {M} "
+                             f"(shape {arr.shape})")
+        arrays[name], cores[name] = arr, (2 if is_normal else 1)
+    lead = lead_shape(**{k: (arrays[k], cores[k]) for k in arrays})
+    v = np.ones(lead + (M,), dtype=bool) if valid is None else np.asarray(valid)
+    if valid is not None:
+        if v.dtype != np.bool_:
+            raise ValueError(f"valid: expected a boolean mask, got dtype {v.dtype}")
+        try:
+            lead = np.broadcast_shapes(lead, v.shape[:-1]) if v.ndim else lead
+        except ValueError:
+            raise ValueError(f"valid: shape {v.shape} does not broadcast with the batch shape {lead}") from None
+        v = mask(v, "valid", lead + (M,))
+    out = {}
+    for name, arr in arrays.items():
+        if name.startswith("n"):
+            arr = np.broadcast_to(arr, lead + (M, 3))
+            if not v.all():
+                arr = np.where(v[..., None], arr, _PLANE_FILL["normal"])
+            out[name] = unit_vectors(arr, name)
+        else:
+            arr = np.broadcast_to(arr, lead + (M,))
+            if not v.all():
+                arr = np.where(v, arr, _PLANE_FILL["offset"])
+            out[name] = positive(arr, name)
+    return out, v

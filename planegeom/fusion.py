@@ -1,0 +1,116 @@
+"""Fusion of pose hypotheses into one pose (paper Sec. 4.2: Avg, Min-Cost, Max-Score, Soft).
+
+Hypotheses are K poses ``cam2_from_cam1`` per problem: R (..., K, 3, 3), t (..., K, 3), with an
+optional (..., K) bool ``valid`` for padding. Rotations are averaged as the chordal L2 mean on SO(3)
+(``planegeom.rotation_mean``), which does not depend on quaternion signs; translations as the
+arithmetic mean. Min-Cost and Max-Score choose the rotation and the translation independently, as
+the official code does.
+
+The official Avg and Soft fuse the learned pose *features* and decode them; these analytic
+counterparts fuse the poses themselves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _checks
+from .rotations import _rotation_mean
+
+__all__ = ["fuse_avg", "fuse_soft", "fuse_min_cost", "fuse_max_score"]
+
+
+def _check_hypotheses(R, t, valid):
+    R = _checks.rotations(R, "R")
+    t = _checks.as_float(t, "t", trailing=(3,))
+    if R.ndim < 3 or t.ndim < 2 or R.shape[:-2] != t.shape[:-1]:
+        raise ValueError(f"R, t: expected (..., K, 3, 3) and (..., K, 3) with equal (..., K), got {R.shape} and {t.shape}")
+    if R.shape[-3] == 0:
+        raise ValueError("R: empty hypothesis set (K = 0)")
+    shape = t.shape[:-1]
+    v = np.ones(shape, bool) if valid is None else _checks.mask(valid, "valid", shape)
+    if not np.all(v.any(axis=-1)):
+        raise ValueError("valid: every problem needs at least one valid hypothesis")
+    return R, t, v
+
+
+def _normalised(w: np.ndarray, v: np.ndarray, name: str) -> np.ndarray:
+    w = np.where(v, w, 0.0)
+    total = w.sum(axis=-1, keepdims=True)
+    if np.any(total <= 0):
+        raise ValueError(f"{name}: every problem needs positive weight on a valid hypothesis")
+    return w / total
+
+
+def _fuse_weighted(R, t, w_r, w_t):
+    return _rotation_mean(R, w_r), np.einsum("...k,...ki->...i", w_t, t)
+
+
+def _take(R, t, i_r, i_t):
+    R_sel = np.take_along_axis(R, i_r[..., None, None, None], axis=-3)[..., 0, :, :]
+    t_sel = np.take_along_axis(t, i_t[..., None, None], axis=-2)[..., 0, :]
+    return R_sel, t_sel
+
+
+def fuse_avg(R, t, valid=None):
+    """Uniform mean of the valid hypotheses (the paper's Avg: every weight 1 / (M + 1)).
+
+    Returns (R (..., 3, 3), t (..., 3)).
+    """
+    R, t, v = _check_hypotheses(R, t, valid)
+    w = _normalised(np.ones(v.shape), v, "valid")
+    return _fuse_weighted(R, t, w, w)
+
+
+def fuse_soft(R, t, score_r, score_t, valid=None):
+    """Score-weighted mean (the paper's Soft): rotation weighted by score_r, translation by score_t.
+
+    score_r, score_t: (..., K) non-negative scores, normalised over the valid hypotheses here
+    (a softmax output passes through unchanged). Returns (R (..., 3, 3), t (..., 3)).
+    """
+    R, t, v = _check_hypotheses(R, t, valid)
+    w_r = _normalised(_checks.weights(score_r, "score_r", v.shape), v, "score_r")
+    w_t = _normalised(_checks.weights(score_t, "score_t", v.shape), v, "score_t")
+    return _fuse_weighted(R, t, w_r, w_t)
+
+
+def _argmin_valid(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.argmin(np.where(v, x, np.inf), axis=-1)
+
+
+def fuse_min_cost(R, t, cost_r, cost_t, valid=None, *, return_index: bool = False):
+    """Min-Cost: the rotation of the hypothesis with the least summed rotation cost, and independently
+    the translation of the hypothesis with the least summed translation cost.
+
+    cost_r, cost_t: (..., K, M) per-correspondence costs (``plane_costs``) or (..., K) totals.
+    Ties go to the lowest index. Returns (R, t), plus (rot_index, trans_index) (...) when
+    ``return_index``.
+    """
+    R, t, v = _check_hypotheses(R, t, valid)
+    totals = []
+    for name, c in (("cost_r", cost_r), ("cost_t", cost_t)):
+        c = _checks.as_float(c, name)
+        if c.shape[:-1] == v.shape:
+            c = c.sum(axis=-1)
+        if c.shape != v.shape:
+            raise ValueError(f"{name}: expected shape {v.shape} or {v.shape} + (M,), got {c.shape}")
+        totals.append(c)
+    i_r, i_t = _argmin_valid(totals[0], v), _argmin_valid(totals[1], v)
+    out = _take(R, t, i_r, i_t)
+    return (*out, i_r, i_t) if return_index else out
+
+
+def fuse_max_score(R, t, score_r, score_t, valid=None, *, return_index: bool = False):
+    """Max-Score: the rotation of the highest rotation score and, independently, the translation of
+    the highest translation score. score_r, score_t: (..., K). Ties go to the lowest index.
+    Returns (R, t), plus (rot_index, trans_index) when ``return_index``.
+    """
+    R, t, v = _check_hypotheses(R, t, valid)
+    s_r = _checks.as_float(score_r, "score_r")
+    s_t = _checks.as_float(score_t, "score_t")
+    for name, s in (("score_r", s_r), ("score_t", s_t)):
+        if s.shape != v.shape:
+            raise ValueError(f"{name}: expected shape {v.shape}, got {s.shape}")
+    i_r, i_t = _argmin_valid(-s_r, v), _argmin_valid(-s_t, v)
+    out = _take(R, t, i_r, i_t)
+    return (*out, i_r, i_t) if return_index else out

@@ -1,0 +1,177 @@
+"""Multi-plane RANSAC: minimal sets of plane correspondences, batched MSAC scoring, least-squares refit.
+
+Candidates are the initial pose plus the closed-form pose of every minimal set of ``sample_size``
+correspondences (all sets when there are few, seeded random sets otherwise). A correspondence is an
+inlier of a pose when the warped view-1 normal is within ``angle_threshold_deg`` of the view-2 normal
+and the warped signed offset within ``offset_threshold_m`` of the view-2 offset. The candidate with
+the lowest MSAC cost (Torr and Zisserman, CVIU 2000) is refitted on its inliers by the closed-form
+solver (``relpose_closed_form``, anchored at the initial pose along unobservable directions), as
+long as the refit lowers the cost.
+
+Sets of 2 correspondences fix the rotation and two translation directions; the third comes from the
+initial pose, which makes the solver usable on the rank-2 normal sets common indoors. Sets of 3 are
+the textbook minimal solver ``relpose_3pl``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+from math import comb
+
+import numpy as np
+
+from . import _checks
+from .costs import _warp_terms
+from .planes import DEFAULT_RANK_TOL
+from .solvers.closed_form import _closed_form
+
+__all__ = ["RansacOptions", "RansacResult", "ransac_planes"]
+
+
+@dataclass(frozen=True)
+class RansacOptions:
+    """Options of ``ransac_planes``.
+
+    sample_size: 2 or 3 correspondences per minimal set; angle_threshold_deg, offset_threshold_m:
+    inlier thresholds; max_samples: all minimal sets are tried when there are at most this many,
+    otherwise this many random sets per problem; refit_iterations: rounds of inlier refitting;
+    rank_tol: normal-rank threshold of the solvers; seed: random sets are drawn from
+    ``numpy.random.default_rng([seed, problem_index])``, so results do not depend on batching.
+    """
+
+    sample_size: int = 3
+    angle_threshold_deg: float = 10.0
+    offset_threshold_m: float = 0.3
+    max_samples: int = 256
+    refit_iterations: int = 3
+    rank_tol: float = DEFAULT_RANK_TOL
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.sample_size not in (2, 3):
+            raise ValueError(f"sample_size: expected 2 or 3, got {self.sample_size!r}")
+        _checks.finite_scalar(self.angle_threshold_deg, "angle_threshold_deg", positive_only=True)
+        _checks.finite_scalar(self.offset_threshold_m, "offset_threshold_m", positive_only=True)
+        for name in ("max_samples", "refit_iterations", "seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < (1 if name == "max_samples" else 0):
+                raise ValueError(f"{name}: expected a {'positive' if name == 'max_samples' else 'non-negative'} integer, got {value!r}")
+        _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
+
+
+@dataclass(frozen=True, eq=False)
+class RansacResult:
+    """Output of ``ransac_planes``.
+
+    R (..., 3, 3), t (..., 3): the estimated pose; inliers (..., M) bool; num_inliers (...);
+    cost (...): the MSAC cost of the pose (sum over valid correspondences of min(e^2, 1), with e the
+    larger of the two residuals in threshold units); num_samples (...): valid minimal sets tried;
+    from_initial (...) bool: the best candidate before refitting was the initial pose.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    inliers: np.ndarray
+    num_inliers: np.ndarray
+    cost: np.ndarray
+    num_samples: np.ndarray
+    from_initial: np.ndarray
+
+
+def _residual_scores(R, t, n1, d1, n2, d2, v, opts):
+    """MSAC cost (N, K) and inlier masks (N, K, M) of flat candidates R (N, K, 3, 3), t (N, K, 3)."""
+    Rn, s = _warp_terms(R, t, n1, d1[:, None, :])
+    n2T = np.swapaxes(n2, -1, -2)[:, None]  # (N, 1, 3, M)
+    cos = np.sum(Rn * n2T, axis=-2)
+    sin = np.linalg.norm(np.cross(Rn, n2T, axis=-2), axis=-2)
+    angle = np.degrees(np.arctan2(sin, cos))
+    off = np.abs(s - d2[:, None, :])
+    e = np.maximum(angle / opts.angle_threshold_deg, off / opts.offset_threshold_m)
+    vv = v[:, None, :]
+    inl = (e <= 1.0) & vv
+    cost = np.sum(np.where(vv, np.minimum(e * e, 1.0), 0.0), axis=-1)
+    return cost, inl
+
+
+def _samples(N: int, M: int, v: np.ndarray, opts: RansacOptions, offset: int):
+    """Index sets (N, S, s) and their validity (N, S)."""
+    s = opts.sample_size
+    if M < s:
+        return np.zeros((N, 0, s), int), np.zeros((N, 0), bool)
+    if comb(M, s) <= opts.max_samples:
+        idx = np.broadcast_to(np.array(list(combinations(range(M), s))), (N, comb(M, s), s))
+    else:
+        keys = np.stack([np.random.default_rng([opts.seed, offset + i]).random((opts.max_samples, M)) for i in range(N)])
+        keys = np.where(v[:, None, :], keys, np.inf)  # invalid correspondences sort last
+        idx = np.argsort(keys, axis=-1, kind="stable")[..., :s]
+    ok = np.all(np.take_along_axis(np.broadcast_to(v[:, None, :], idx.shape[:2] + (M,)), idx, axis=-1), axis=-1)
+    return idx, ok
+
+
+def _ransac_chunk(R0, t0, n1, d1, n2, d2, v, opts, offset):
+    N, M = v.shape
+    idx, ok = _samples(N, M, v, opts, offset)
+    S = idx.shape[1]
+    cand_R, cand_t = R0[:, None], t0[:, None]
+    if S:
+        gather = lambda x: np.take_along_axis(x[:, None, ...], idx.reshape(N, S, -1, *([1] * (x.ndim - 2))), axis=2)
+        sn1, sn2 = gather(n1), gather(n2)
+        sd1, sd2 = gather(d1), gather(d2)
+        w = np.broadcast_to(ok[..., None], sd1.shape).astype(np.float64)
+        sR, st, _ = _closed_form(sn1, sd1, sn2, sd2, w, np.broadcast_to(R0[:, None], (N, S, 3, 3)),
+                                 np.broadcast_to(t0[:, None], (N, S, 3)), opts.rank_tol)
+        cand_R = np.concatenate([cand_R, sR], axis=1)
+        cand_t = np.concatenate([cand_t, st], axis=1)
+    cost, inl = _residual_scores(cand_R, cand_t, n1, d1, n2, d2, v, opts)
+    cand_ok = np.concatenate([np.ones((N, 1), bool), ok], axis=1)
+    best = np.argmin(np.where(cand_ok, cost, np.inf), axis=1)
+    rows = np.arange(N)
+    R, t, best_cost, best_inl = cand_R[rows, best], cand_t[rows, best], cost[rows, best], inl[rows, best]
+    for _ in range(opts.refit_iterations):
+        fR, ft, _ = _closed_form(n1, d1, n2, d2, best_inl.astype(np.float64), R0, t0, opts.rank_tol)
+        f_cost, f_inl = _residual_scores(fR[:, None], ft[:, None], n1, d1, n2, d2, v, opts)
+        better = f_cost[:, 0] < best_cost
+        if not np.any(better):
+            break
+        R = np.where(better[:, None, None], fR, R)
+        t = np.where(better[:, None], ft, t)
+        best_cost = np.where(better, f_cost[:, 0], best_cost)
+        best_inl = np.where(better[:, None], f_inl[:, 0], best_inl)
+    return R, t, best_inl, best_cost, ok.sum(axis=1), best == 0
+
+
+def ransac_planes(R0, t0, n1, d1, n2, d2, valid=None, *, options: RansacOptions = RansacOptions(),
+                  chunk_size: int = 1024) -> RansacResult:
+    """Robust relative pose from candidate plane correspondences (about half may be wrong).
+
+    R0: (..., 3, 3), t0: (..., 3), the initial pose ``cam2_from_cam1`` (candidate 0 and the prior
+    for unobservable directions); n1, n2: (..., M, 3) unit normals and d1, d2: (..., M) positive
+    offsets (metres); valid: (..., M) bool for padding. Problems are processed ``chunk_size`` at a
+    time; the result does not depend on it.
+    """
+    if not isinstance(options, RansacOptions):
+        raise ValueError(f"options: expected RansacOptions, got {type(options).__name__}")
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    planes, v = _checks.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
+    R0 = _checks.rotations(R0, "R0")
+    t0 = _checks.as_float(t0, "t0", trailing=(3,))
+    lead = _checks.lead_shape(R0=(R0, 2), t0=(t0, 1), valid=(v, 1))
+    M = v.shape[-1]
+    N = int(np.prod(lead))
+    flat = {k: np.broadcast_to(planes[k], lead + (M, 3)).reshape(N, M, 3) for k in ("n1", "n2")}
+    flat.update({k: np.broadcast_to(planes[k], lead + (M,)).reshape(N, M) for k in ("d1", "d2")})
+    vf = np.broadcast_to(v, lead + (M,)).reshape(N, M)
+    R0f = np.broadcast_to(R0, lead + (3, 3)).reshape(N, 3, 3)
+    t0f = np.broadcast_to(t0, lead + (3,)).reshape(N, 3)
+    parts = []
+    for a in range(0, N, chunk_size):
+        b = min(N, a + chunk_size)
+        parts.append(_ransac_chunk(R0f[a:b], t0f[a:b], flat["n1"][a:b], flat["d1"][a:b], flat["n2"][a:b],
+                                   flat["d2"][a:b], vf[a:b], options, a))
+    if not parts:
+        parts = [(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, M), bool), np.zeros(0), np.zeros(0, int), np.zeros(0, bool))]
+    R, t, inl, cost, ns, init = (np.concatenate(x, axis=0) for x in zip(*parts))
+    return RansacResult(R.reshape(lead + (3, 3)), t.reshape(lead + (3,)), inl.reshape(lead + (M,)),
+                        inl.sum(axis=-1).reshape(lead), cost.reshape(lead), ns.reshape(lead), init.reshape(lead))

@@ -1,0 +1,45 @@
+"""The analytic one-plane pose hypothesis: the geometric counterpart of NOPE-SAC's learned one-plane pose."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _checks
+from ..rotations import _rotation_between
+
+__all__ = ["one_plane_hypothesis"]
+
+
+def _one_plane_hypothesis(R0, t0, n1, d1, n2, d2):
+    a = np.einsum("...ij,...j->...i", R0, n1)
+    R = _rotation_between(a, n2) @ R0
+    # Move t0 along n2 until the warped offset d1 + n2 . t equals d2.
+    step = d2 - d1 - np.einsum("...i,...i->...", n2, t0)
+    return R, t0 + step[..., None] * n2
+
+
+def one_plane_hypothesis(R0, t0, n1, d1, n2, d2):
+    """Pose that satisfies one plane correspondence exactly while staying closest to an initial pose.
+
+    R0: (..., 3, 3), t0: (..., 3), the initial pose ``cam2_from_cam1``; n1, n2: (..., 3) unit
+    normals and d1, d2: (...) positive offsets (metres) of one correspondence. Leading shapes
+    broadcast: for M hypotheses of one pair pass ``R0[..., None, :, :]``, ``t0[..., None, :]`` and
+    planes of shape (..., M, 3) / (..., M).
+
+    Rotation: the smallest rotation change that takes ``R0 n1`` onto ``n2`` (about ``R0 n1 x n2``),
+    applied after R0. Translation: t0 moved along n2 so that the warped offset matches,
+    ``d1 + n2 . t = d2``. A plane fixes one normal direction (two rotation degrees of freedom) and one
+    translation component; the other three degrees of freedom keep their initial values.
+    Returns (R (..., 3, 3), t (..., 3)).
+    """
+    R0 = _checks.rotations(R0, "R0")
+    t0 = _checks.as_float(t0, "t0", trailing=(3,))
+    n1 = _checks.unit_vectors(n1, "n1")
+    n2 = _checks.unit_vectors(n2, "n2")
+    d1 = _checks.positive(d1, "d1")
+    d2 = _checks.positive(d2, "d2")
+    shape = _checks.lead_shape(R0=(R0, 2), t0=(t0, 1), n1=(n1, 1), n2=(n2, 1), d1=(d1, 0), d2=(d2, 0))
+    R0 = np.broadcast_to(R0, shape + (3, 3))
+    t0, n1, n2 = (np.broadcast_to(x, shape + (3,)) for x in (t0, n1, n2))
+    d1, d2 = (np.broadcast_to(x, shape) for x in (d1, d2))
+    return _one_plane_hypothesis(R0, t0, n1, d1, n2, d2)

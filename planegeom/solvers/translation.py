@@ -1,0 +1,67 @@
+"""Translation from plane offsets: weighted least squares on ``n2 . t = d2 - d1`` with a prior."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import _checks
+from ..planes import DEFAULT_RANK_TOL
+
+__all__ = ["TranslationFit", "relpose_translation_from_offsets"]
+
+
+@dataclass(frozen=True, eq=False)
+class TranslationFit:
+    """Result of ``relpose_translation_from_offsets``.
+
+    t: (..., 3) translations in metres; rank: (...) number of observable directions (0..3);
+    singular_values: (..., 3) of the sqrt(weight)-scaled normal stack, descending.
+    """
+
+    t: np.ndarray
+    rank: np.ndarray
+    singular_values: np.ndarray
+
+
+def _translation_from_offsets(n, d1, d2, w, t0, rank_tol):
+    # The plane offset equation of a warped view-1 plane, d1 + n . t = d2 (n = R n1 ~ n2), is linear in t.
+    # Directions with singular value <= rank_tol * sigma_max are not observable; t keeps t0 there.
+    G = np.einsum("...m,...mi,...mj->...ij", w, n, n)
+    r = d2 - d1 - np.einsum("...mi,...i->...m", n, t0)
+    g = np.einsum("...m,...mi,...m->...i", w, n, r)
+    lam, V = np.linalg.eigh(G)
+    lam, V = lam[..., ::-1], V[..., :, ::-1]
+    sv = np.sqrt(np.clip(lam, 0.0, None))
+    keep = (sv > rank_tol * sv[..., :1]) & (sv[..., :1] > 0)
+    inv = np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0)
+    dt = np.einsum("...ik,...k,...jk,...j->...i", V, inv, V, g)
+    return t0 + dt, keep.sum(axis=-1), sv
+
+
+def relpose_translation_from_offsets(n2, d1, d2, weights=None, valid=None, *, t0=None,
+                                     rank_tol: float = DEFAULT_RANK_TOL) -> TranslationFit:
+    """Translation t minimising ``sum_j w_j (n2_j . t - (d2_j - d1_j))^2``, anchored at a prior t0.
+
+    n2: (..., M, 3) unit normals in view 2 (the view-1 normals rotated into view 2, ``R n1``,
+    work equally); d1, d2: (..., M) positive offsets (metres) of the matched planes in views 1 and 2;
+    weights: (..., M) non-negative; valid: (..., M) bool; t0: optional (..., 3) prior translation
+    (default 0). Convention: ``cam2_from_cam1``, so a view-1 plane has offset ``d1 + n2 . t`` in view 2.
+
+    The solution is t0 plus the least-squares correction restricted to the observable directions
+    (the eigen-directions of ``sum w n2 n2^T`` with singular value above ``rank_tol * sigma_max``);
+    along the other directions t equals t0. ``rank`` reports how many directions were observable.
+    """
+    planes, v = _checks.correspondences(valid, n2=n2, d1=d1, d2=d2)
+    n, d1, d2 = planes["n2"], planes["d1"], planes["d2"]
+    w = np.ones(v.shape) if weights is None else _checks.weights(weights, "weights", v.shape)
+    w = np.where(v, w, 0.0)
+    t0 = np.zeros(3) if t0 is None else _checks.as_float(t0, "t0", trailing=(3,))
+    lead = _checks.lead_shape(w=(w, 1), t0=(t0, 1))
+    tol = _checks.finite_scalar(rank_tol, "rank_tol", positive_only=True)
+    M = v.shape[-1]
+    n = np.broadcast_to(n, lead + (M, 3))
+    d1, d2, w = (np.broadcast_to(x, lead + (M,)) for x in (d1, d2, w))
+    t, rank, sv = _translation_from_offsets(n, d1, d2, w, np.broadcast_to(t0, lead + (3,)), tol)
+    return TranslationFit(t, rank, sv)

@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# Set up (or reuse) the project's virtual environment in .venv, then run one job:
+#   ./run.sh main    the main job (demo of the core on random plane sets, printed as a table)
+#   ./run.sh test    the whole test suite
+#   ./run.sh setup   set-up only
+# Safe to run any number of times: set-up is skipped when nothing it depends on changed.
+set -euo pipefail
+cd "$(dirname "$0")"
+
+PYTHON=${PYTHON:-python3.11}
+VENV=.venv
+
+die() { echo "run.sh: error: $*" >&2; exit 1; }
+
+ensure_libusb() {
+    # Open3D's wheel links against libusb-1.0 (Debian package libusb-1.0-0).
+    if ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
+        return
+    fi
+    echo "run.sh: installing the system library libusb-1.0-0 (needed by Open3D)"
+    command -v apt-get >/dev/null 2>&1 \
+        || die "libusb-1.0-0 is missing and apt-get is not available; install libusb-1.0 with your system's package manager"
+    local sudo=""
+    if [ "$(id -u)" != 0 ]; then
+        command -v sudo >/dev/null 2>&1 \
+            || die "libusb-1.0-0 is missing; run as root or install it first: apt-get install libusb-1.0-0"
+        sudo="sudo"
+    fi
+    export DEBIAN_FRONTEND=noninteractive
+    $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 \
+        || { $sudo apt-get update -qq >/dev/null 2>&1 && $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1; } \
+        || die "could not install libusb-1.0-0 with apt-get; install it by hand: apt-get install libusb-1.0-0"
+    ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0' \
+        || die "libusb-1.0-0 was installed but libusb-1.0.so.0 is still not found by the dynamic linker"
+}
+
+pip_install() {
+    # pip, without the noise of local index locations that do not exist on this machine.
+    set +o pipefail
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check "$@" 2>&1 \
+        | grep -v "is ignored: it is neither a file nor a directory"
+    local status=${PIPESTATUS[0]}
+    set -o pipefail
+    [ "$status" = 0 ] || die "pip install $* failed (exit $status)"
+}
+
+ensure_venv() {
+    command -v "$PYTHON" >/dev/null 2>&1 || die "$PYTHON not found; this project needs Python 3.11"
+    if [ ! -x "$VENV/bin/python" ]; then
+        echo "run.sh: creating the virtual environment $VENV"
+        "$PYTHON" -m venv "$VENV" || die "could not create $VENV (on Debian: apt-get install python3-venv)"
+    fi
+    # Reinstall only when the package metadata changed.
+    local stamp="$VENV/.planegeom-setup-stamp"
+    local want
+    want=$(cat setup.cfg pyproject.toml run.sh | sha256sum | cut -d' ' -f1)
+    if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+        return
+    fi
+    echo "run.sh: installing planegeom and its dependencies into $VENV (a minute or two the first time)"
+    pip_install --upgrade pip setuptools wheel
+    # torch is pinned to the CPU build; an unpinned torch would pull a multi-GB CUDA build.
+    pip_install "torch==2.13.0" -e ".[all]"
+    "$VENV/bin/python" - <<'PY' || die "the installed environment is incomplete (see the error above)"
+import importlib
+for name in ("numpy", "scipy", "cv2", "nlopt", "torch", "open3d", "pytest", "hypothesis", "planegeom"):
+    importlib.import_module(name)
+import torch
+assert torch.__version__.startswith("2.13.0"), torch.__version__
+PY
+    echo "$want" > "$stamp"
+}
+
+job=${1:-}
+[ -n "$job" ] || die "usage: ./run.sh main|test|setup [extra arguments]"
+shift
+
+ensure_libusb
+ensure_venv
+
+case "$job" in
+    setup) ;;
+    main) exec "$VENV/bin/planegeom" demo "$@" ;;
+    test) exec "$VENV/bin/python" -m pytest "$@" ;;
+    *) die "unknown job '$job' (expected main, test or setup)" ;;
+esac
