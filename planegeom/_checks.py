@@ -65,16 +65,31 @@ def positive(x, name: str) -> np.ndarray:
     return out
 
 
+def _orthonormality(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # max |R^T R - I| and det sign from entrywise products: a stacked 3x3 matmul is ~10x slower in numpy.
+    c = [[R[..., a, i] for a in range(3)] for i in range(3)]  # c[i] = column i as three arrays
+    err = np.zeros(R.shape[:-2])
+    for i in range(3):
+        for j in range(i, 3):
+            g = c[i][0] * c[j][0] + c[i][1] * c[j][1] + c[i][2] * c[j][2]
+            np.maximum(err, np.abs(g - 1.0) if i == j else np.abs(g), out=err)
+    # For an orthonormal matrix det = +-1; the triple product of its columns gives the sign.
+    cross = (c[1][1] * c[2][2] - c[1][2] * c[2][1], c[1][2] * c[2][0] - c[1][0] * c[2][2],
+             c[1][0] * c[2][1] - c[1][1] * c[2][0])
+    det = c[0][0] * cross[0] + c[0][1] * cross[1] + c[0][2] * cross[2]
+    return err, det
+
+
 def rotations(x, name: str) -> np.ndarray:
     """Finite float64 array of shape (..., 3, 3) of proper rotations (orthonormal, det +1)."""
     out = as_float(x, name, trailing=(3, 3))
-    err = np.abs(np.swapaxes(out, -1, -2) @ out - np.eye(3)).max(axis=(-2, -1)) if out.size else np.zeros(0)
+    if out.size == 0:
+        return out
+    err, det = _orthonormality(out)
     tol = _tolerance(np.asarray(x))
     if np.any(err > tol):
         idx = tuple(int(i) for i in np.argwhere(err > tol)[0])
         raise ValueError(f"{name}: not orthonormal (max |R^T R - I| = {err[idx]:.3g}) at index {idx}")
-    # For an orthonormal matrix det = ±1; the triple product of its rows gives the sign cheaply.
-    det = np.einsum("...i,...i->...", out[..., 0, :], np.cross(out[..., 1, :], out[..., 2, :]))
     if np.any(det <= 0):
         idx = tuple(int(i) for i in np.argwhere(det <= 0)[0])
         raise ValueError(f"{name}: determinant is not +1 (a reflection) at index {idx}")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _checks
-from .rotations import _rotation_mean
+from . import _kernels as kern
 
 __all__ = ["fuse_avg", "fuse_soft", "fuse_min_cost", "fuse_max_score"]
 
@@ -43,7 +43,10 @@ def _normalised(w: np.ndarray, v: np.ndarray, name: str) -> np.ndarray:
 
 
 def _fuse_weighted(R, t, w_r, w_t):
-    return _rotation_mean(R, w_r), np.einsum("...k,...ki->...i", w_t, t)
+    lead, K = R.shape[:-3], R.shape[-3]
+    Rm, tm = kern.weighted_pose_mean(kern.mat_in(kern.flat(R, lead, (K, 3, 3))), kern.vec_in(kern.flat(t, lead, (K, 3))),
+                                     kern.scal_in(kern.flat(w_r, lead, (K,))), kern.scal_in(kern.flat(w_t, lead, (K,))))
+    return kern.mat_out(Rm).reshape(lead + (3, 3)), kern.vec_out(tm).reshape(lead + (3,))
 
 
 def _take(R, t, i_r, i_t):

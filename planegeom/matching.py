@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _checks
-from .planes import _official_warp_scale
+from . import _kernels as kern
 
 __all__ = ["geometric_distances", "geometric_affinity", "sinkhorn", "mutual_matches", "assignment_pairs"]
 
@@ -49,7 +49,7 @@ def geometric_distances(n1, d1, n2, d2, R, t, *, max_offset: float = 5.0, offset
     max_offset = _checks.finite_scalar(max_offset, "max_offset", positive_only=True)
     eps = _checks.finite_scalar(offset_eps, "offset_eps", nonneg=True)
     n1w = n1 @ np.swapaxes(R, -1, -2)
-    s = _official_warp_scale(d1 + np.einsum("...ki,...i->...k", n1w, t), d1, eps)
+    s = kern.official_warp_scale(d1 + np.einsum("...ki,...i->...k", n1w, t), d1, eps)
     cos = n1w @ np.swapaxes(n2, -1, -2)
     sin = np.linalg.norm(np.cross(n1w[..., :, None, :], n2[..., None, :, :]), axis=-1)
     angle = np.degrees(np.arctan2(sin, cos))

@@ -21,9 +21,8 @@ from typing import Callable, Protocol
 import numpy as np
 
 from . import _checks
-from .costs import _plane_costs
-from .fusion import _fuse_weighted, _take
-from .solvers.one_plane import _one_plane_hypothesis
+from . import _kernels as kern
+from .fusion import _take
 
 __all__ = [
     "HypothesisGenerator",
@@ -53,8 +52,17 @@ class HypothesisScorer(Protocol):
 
 
 def analytic_hypotheses(R0, t0, n1, d1, n2, d2, valid):
-    """The analytic generator: ``one_plane_hypothesis`` of the initial pose for every correspondence."""
-    return _one_plane_hypothesis(R0[..., None, :, :], t0[..., None, :], n1, d1, n2, d2)
+    """The analytic generator: ``one_plane_hypothesis`` of the initial pose for every correspondence.
+
+    Inputs are already validated by the driver; returns transposed views of the kernels' layout
+    (which the driver takes back without a copy).
+    """
+    lead, M = valid.shape[:-1], valid.shape[-1]
+    R, t = kern.one_plane(kern.mat_in(kern.flat(R0, lead, (3, 3)))[:, :, None, :],
+                          kern.vec_in(kern.flat(t0, lead, (3,)))[:, None, :],
+                          kern.vec_in(kern.flat(n1, lead, (M, 3))), kern.scal_in(kern.flat(d1, lead, (M,))),
+                          kern.vec_in(kern.flat(n2, lead, (M, 3))), kern.scal_in(kern.flat(d2, lead, (M,))))
+    return kern.mat_out(R).reshape(lead + (M, 3, 3)), kern.vec_out(t).reshape(lead + (M, 3))
 
 
 def _masked_softmax(x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -85,9 +93,12 @@ class SoftInlierScorer:
     def __call__(self, cost_r, cost_t, hyp_valid, corr_valid):
         out = []
         for c, scale in ((cost_r, self.rot_scale), (cost_t, self.trans_scale)):
-            z = c / scale
-            count = np.einsum("...km,...m->...k", np.exp(-0.5 * z * z), corr_valid.astype(np.float64))
-            out.append(_masked_softmax(count / self.temperature, hyp_valid))
+            x = c * c  # elementwise results keep the memory order of c, which may be a transposed view
+            x *= -0.5 / scale**2
+            np.exp(x, out=x)
+            if not np.all(corr_valid):
+                x *= corr_valid[..., None, :]
+            out.append(_masked_softmax(x.sum(axis=-1) / self.temperature, hyp_valid))
         return out[0], out[1]
 
 
@@ -155,21 +166,39 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
     t0 = np.broadcast_to(t0, lead + (3,))
 
     gen_R, gen_t = generator(R0, t0, n1, d1, n2, d2, v)
-    gen_R = np.asarray(gen_R, dtype=np.float64)
-    gen_t = np.asarray(gen_t, dtype=np.float64)
-    if gen_R.shape != lead + (M, 3, 3) or gen_t.shape != lead + (M, 3):
+    if np.shape(gen_R) != lead + (M, 3, 3) or np.shape(gen_t) != lead + (M, 3):
         raise ValueError(f"generator: expected hypotheses of shapes {lead + (M, 3, 3)} and {lead + (M, 3)}, "
-                         f"got {gen_R.shape} and {gen_t.shape}")
-    # Padding rows may hold anything; only the used rows must be proper rotations.
-    gen_R = np.where(v[..., None, None], gen_R, np.eye(3))
-    gen_t = np.where(v[..., None], gen_t, 0.0)
-    _checks.rotations(gen_R, "generator rotations")
-    _checks.as_float(gen_t, "generator translations")
+                         f"got {np.shape(gen_R)} and {np.shape(gen_t)}")
+    # Kernel layout (see planegeom._kernels): hypotheses (3, 3, K, N), planes (3, M, N), scalars (M, N).
+    N, K = int(np.prod(lead)), M + 1
+    kv = kern.scal_in(kern.flat(v, lead, (M,)))
+    kR = np.empty((3, 3, K, N))
+    kt = np.empty((3, K, N))
+    kR[:, :, 0] = kern.mat_in(kern.flat(R0, lead, (3, 3)))
+    kt[:, 0] = kern.vec_in(kern.flat(t0, lead, (3,)))
+    kR[:, :, 1:] = kern.mat_in(kern.flat(np.asarray(gen_R, dtype=np.float64), lead, (M, 3, 3)))
+    kt[:, 1:] = kern.vec_in(kern.flat(np.asarray(gen_t, dtype=np.float64), lead, (M, 3)))
+    if not kv.all():  # padding rows may hold anything; they become the identity and are never used
+        pad = ~kv
+        kR[:, :, 1:][:, :, pad] = np.eye(3)[:, :, None]
+        kt[:, 1:][:, pad] = 0.0
+    _checks.rotations(kern.mat_out(kR), "generator rotations")
+    _checks.as_float(kern.vec_out(kt), "generator translations")
+    hyp_valid_k = np.concatenate([np.ones((1, N), bool), kv], axis=0)
 
-    hyp_R = np.concatenate([R0[..., None, :, :], gen_R], axis=-3)
-    hyp_t = np.concatenate([t0[..., None, :], gen_t], axis=-2)
-    hyp_valid = np.concatenate([np.ones(lead + (1,), bool), v], axis=-1)
-    cost_r, cost_t = _plane_costs(hyp_R, hyp_t, n1, d1, n2, d2, v, options.offset_eps)
+    kn1, kn2 = (kern.vec_in(kern.flat(x, lead, (M, 3))) for x in (n1, n2))
+    kd1, kd2 = (kern.scal_in(kern.flat(x, lead, (M,))) for x in (d1, d2))
+    kcr, kct = kern.costs(kR, kt, kn1, kd1, kn2, kd2, options.offset_eps)
+    if not kv.all():
+        kcr[:, ~kv] = 0.0
+        kct[:, ~kv] = 0.0
+
+    # Batch-first views for the scorer and the result.
+    hyp_R = kern.mat_out(kR).reshape(lead + (K, 3, 3))
+    hyp_t = kern.vec_out(kt).reshape(lead + (K, 3))
+    hyp_valid = kern.scal_out(hyp_valid_k).reshape(lead + (K,))
+    cost_r = kern.scal_out(kcr).reshape(lead + (K, M))
+    cost_t = kern.scal_out(kct).reshape(lead + (K, M))
     score_r, score_t = options.scorer(cost_r, cost_t, hyp_valid, v)
     score_r = np.asarray(score_r, dtype=np.float64)
     score_t = np.asarray(score_t, dtype=np.float64)
@@ -179,20 +208,23 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
         raise ValueError("scorer: returned NaN or infinite scores")
 
     if options.fusion == "min-cost":
-        inf = np.where(hyp_valid, 0.0, np.inf)
-        R, t = _take(hyp_R, hyp_t, np.argmin(cost_r.sum(-1) + inf, -1), np.argmin(cost_t.sum(-1) + inf, -1))
+        big = np.where(hyp_valid_k, 0.0, np.inf)
+        i_r, i_t = np.argmin(kcr.sum(axis=1) + big, axis=0), np.argmin(kct.sum(axis=1) + big, axis=0)
+        R, t = _take(hyp_R, hyp_t, i_r.reshape(lead), i_t.reshape(lead))
     elif options.fusion == "max-score":
         ninf = np.where(hyp_valid, 0.0, -np.inf)
         R, t = _take(hyp_R, hyp_t, np.argmax(score_r + ninf, -1), np.argmax(score_t + ninf, -1))
     else:
         if options.fusion == "avg":
-            w_r = w_t = hyp_valid / hyp_valid.sum(axis=-1, keepdims=True)
+            w_r = w_t = hyp_valid_k / hyp_valid_k.sum(axis=0)
         else:
-            w_r, w_t = (np.where(hyp_valid, np.clip(s, 0.0, None), 0.0) for s in (score_r, score_t))
-            if np.any(w_r.sum(-1) <= 0) or np.any(w_t.sum(-1) <= 0):
+            w_r, w_t = (np.where(hyp_valid_k, np.clip(kern.scal_in(kern.flat(sc, lead, (K,))), 0.0, None), 0.0)
+                        for sc in (score_r, score_t))
+            if np.any(w_r.sum(axis=0) <= 0) or np.any(w_t.sum(axis=0) <= 0):
                 raise ValueError("scorer: every problem needs a positive score on a valid hypothesis")
-            w_r, w_t = w_r / w_r.sum(-1, keepdims=True), w_t / w_t.sum(-1, keepdims=True)
-        R, t = _fuse_weighted(hyp_R, hyp_t, w_r, w_t)
+            w_r, w_t = w_r / w_r.sum(axis=0), w_t / w_t.sum(axis=0)
+        kRm, ktm = kern.weighted_pose_mean(kR, kt, w_r, w_t)
+        R, t = kern.mat_out(kRm).reshape(lead + (3, 3)), kern.vec_out(ktm).reshape(lead + (3,))
 
     m = v.sum(axis=-1)
     if np.any(m <= 1):

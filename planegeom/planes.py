@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _checks
+from . import _kernels as kern
 
 __all__ = ["PlaneSet", "warp_planes", "canonical_planes", "normal_rank", "DEFAULT_RANK_TOL"]
 
@@ -92,19 +93,6 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _official_warp_scale(s: np.ndarray, d1: np.ndarray, offset_eps: float) -> np.ndarray:
-    """Signed warped offsets s = d1 + n' . t as the official warp computes them: it divides by
-    (|p| + eps)^2 instead of |p|^2 (research/nopesac_official.md 1.5), scaling s by (d1 / (d1 + eps))^2.
-    With eps = 0 (the exact geometry) s is returned unchanged."""
-    return s * (d1 / (d1 + offset_eps)) ** 2 if offset_eps else s
-
-
-def _warp_planes(n: np.ndarray, d: np.ndarray, R: np.ndarray, t: np.ndarray):
-    n2 = n @ np.swapaxes(R, -1, -2)
-    d2 = d + np.einsum("...mi,...i->...m", n2, t)
-    return n2, d2
-
-
 def warp_planes(normals, offsets, R, t):
     """Express view-1 planes in view 2: ``n' = R n``, ``d' = d + n' . t`` (signed).
 
@@ -121,8 +109,12 @@ def warp_planes(normals, offsets, R, t):
         raise ValueError(f"offsets: expected shape (..., {n.shape[-2]}) to match normals {n.shape}, got {d.shape}")
     R = _checks.rotations(R, "R")
     t = _checks.as_float(t, "t", trailing=(3,))
-    _checks.lead_shape(normals=(n, 2), offsets=(d, 1), R=(R, 2), t=(t, 1))
-    return _warp_planes(n, d, R, t)
+    lead = _checks.lead_shape(normals=(n, 2), offsets=(d, 1), R=(R, 2), t=(t, 1))
+    M = n.shape[-2]
+    Rk = kern.mat_in(kern.flat(R, lead, (3, 3)))[:, :, None, :]
+    n2 = kern.matvec(Rk, kern.vec_in(kern.flat(n, lead, (M, 3))))
+    d2 = kern.scal_in(kern.flat(d, lead, (M,))) + kern.dot(n2, kern.vec_in(kern.flat(t, lead, (3,)))[:, None, :])
+    return kern.vec_out(n2).reshape(lead + (M, 3)), kern.scal_out(d2).reshape(lead + (M,))
 
 
 def canonical_planes(normals, offsets):

@@ -22,7 +22,7 @@ from math import comb
 import numpy as np
 
 from . import _checks
-from .costs import _warp_terms
+from . import _kernels as kern
 from .planes import DEFAULT_RANK_TOL
 from .solvers.closed_form import _closed_form
 
@@ -79,19 +79,15 @@ class RansacResult:
     from_initial: np.ndarray
 
 
-def _residual_scores(R, t, n1, d1, n2, d2, v, opts):
-    """MSAC cost (N, K) and inlier masks (N, K, M) of flat candidates R (N, K, 3, 3), t (N, K, 3)."""
-    Rn, s = _warp_terms(R, t, n1, d1[:, None, :])
-    n2T = np.swapaxes(n2, -1, -2)[:, None]  # (N, 1, 3, M)
-    cos = np.sum(Rn * n2T, axis=-2)
-    sin = np.linalg.norm(np.cross(Rn, n2T, axis=-2), axis=-2)
-    angle = np.degrees(np.arctan2(sin, cos))
-    off = np.abs(s - d2[:, None, :])
+def _residual_scores(R, t, planes, v, opts):
+    """MSAC cost (N, K) and inlier masks (N, K, M) of flat candidates R (N, K, 3, 3), t (N, K, 3);
+    ``planes`` holds the correspondences in kernel layout (n1, d1, n2, d2), v is (N, M)."""
+    angle, off = kern.residuals(kern.mat_in(R), kern.vec_in(t), *planes)  # (K, M, N)
     e = np.maximum(angle / opts.angle_threshold_deg, off / opts.offset_threshold_m)
-    vv = v[:, None, :]
-    inl = (e <= 1.0) & vv
-    cost = np.sum(np.where(vv, np.minimum(e * e, 1.0), 0.0), axis=-1)
-    return cost, inl
+    vk = kern.scal_in(v)
+    inl = (e <= 1.0) & vk
+    cost = np.sum(np.where(vk, np.minimum(e * e, 1.0), 0.0), axis=1)
+    return cost.T, inl.transpose(2, 0, 1)
 
 
 def _samples(N: int, M: int, v: np.ndarray, opts: RansacOptions, offset: int):
@@ -123,14 +119,15 @@ def _ransac_chunk(R0, t0, n1, d1, n2, d2, v, opts, offset):
                                  np.broadcast_to(t0[:, None], (N, S, 3)), opts.rank_tol)
         cand_R = np.concatenate([cand_R, sR], axis=1)
         cand_t = np.concatenate([cand_t, st], axis=1)
-    cost, inl = _residual_scores(cand_R, cand_t, n1, d1, n2, d2, v, opts)
+    planes = (kern.vec_in(n1), kern.scal_in(d1), kern.vec_in(n2), kern.scal_in(d2))
+    cost, inl = _residual_scores(cand_R, cand_t, planes, v, opts)
     cand_ok = np.concatenate([np.ones((N, 1), bool), ok], axis=1)
     best = np.argmin(np.where(cand_ok, cost, np.inf), axis=1)
     rows = np.arange(N)
     R, t, best_cost, best_inl = cand_R[rows, best], cand_t[rows, best], cost[rows, best], inl[rows, best]
     for _ in range(opts.refit_iterations):
         fR, ft, _ = _closed_form(n1, d1, n2, d2, best_inl.astype(np.float64), R0, t0, opts.rank_tol)
-        f_cost, f_inl = _residual_scores(fR[:, None], ft[:, None], n1, d1, n2, d2, v, opts)
+        f_cost, f_inl = _residual_scores(fR[:, None], ft[:, None], planes, v, opts)
         better = f_cost[:, 0] < best_cost
         if not np.any(better):
             break

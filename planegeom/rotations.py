@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from . import _checks
+from . import _kernels as kern
 
 __all__ = [
     "quat_wxyz_to_matrix",
@@ -65,31 +66,12 @@ def rotation_angle_deg(R) -> np.ndarray:
     return np.degrees(Rotation.from_matrix(flat).magnitude()).reshape(R.shape[:-2])
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # Hand-written because scipy's Rotation.align_vectors is not batched over many vector pairs.
-    # Rodrigues form R = I + [v]x + [v]x^2 / (1 + c) with v = a x b, c = a . b.
-    v = np.cross(a, b)
-    c = np.einsum("...i,...i->...", a, b)
-    antipodal = c < -1.0 + 1e-12
-    denom = np.where(antipodal, 1.0, 1.0 + c)
-    K = _skew(v)
-    R = np.eye(3) + K + (K @ K) / denom[..., None, None]
-    if np.any(antipodal):
-        # Half-turn about an axis orthogonal to a: the basis vector least aligned with a, made orthogonal.
-        aa = a[antipodal]
-        e = np.eye(3)[np.argmin(np.abs(aa), axis=-1)]
-        u = e - np.einsum("ni,ni->n", e, aa)[:, None] * aa
-        u /= np.linalg.norm(u, axis=-1, keepdims=True)
-        R[antipodal] = 2.0 * u[:, :, None] * u[:, None, :] - np.eye(3)
-    return R
+def _align(a: np.ndarray, b: np.ndarray, then: np.ndarray | None = None) -> np.ndarray:
+    """Batch-first ``rotation_between`` without checks: a, b (..., 3); then (..., 3, 3) or None."""
+    lead = np.broadcast_shapes(a.shape[:-1], b.shape[:-1], () if then is None else then.shape[:-2])
+    R = kern.rotation_between(kern.vec_in(kern.flat(a, lead, (3,))), kern.vec_in(kern.flat(b, lead, (3,))),
+                              None if then is None else kern.mat_in(kern.flat(then, lead, (3, 3))))
+    return np.ascontiguousarray(kern.mat_out(R)).reshape(lead + (3, 3))
 
 
 def rotation_between(a, b) -> np.ndarray:
@@ -102,51 +84,14 @@ def rotation_between(a, b) -> np.ndarray:
     """
     a = _checks.unit_vectors(a, "a")
     b = _checks.unit_vectors(b, "b")
-    shape = _checks.lead_shape(a=(a, 1), b=(b, 1))
-    return _rotation_between(np.broadcast_to(a, shape + (3,)), np.broadcast_to(b, shape + (3,)))
+    _checks.lead_shape(a=(a, 1), b=(b, 1))
+    return _align(a, b)
 
 
-def _inverse_transpose_3x3(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Cofactor matrix divided by the determinant equals inv(X)^T; elementwise, so fast for batches.
-    c0 = np.cross(X[..., 1, :], X[..., 2, :])
-    c1 = np.cross(X[..., 2, :], X[..., 0, :])
-    c2 = np.cross(X[..., 0, :], X[..., 1, :])
-    det = np.einsum("...i,...i->...", X[..., 0, :], c0)
-    cof = np.stack([c0, c1, c2], axis=-2)
-    return cof, det
-
-
-def _project_to_so3(X: np.ndarray, iterations: int = 12) -> np.ndarray:
-    # Nearest rotation in Frobenius norm (the orthogonal polar factor with det +1).
-    # Batched numpy SVD costs ~3 us per 3x3 matrix, too slow for the core's throughput target, so the
-    # well-conditioned rows use the scaled Newton iteration X <- (g X + X^-T / g) / 2 (Higham 1986)
-    # and the rest (det <= 0 or nearly singular, or not converged) use the SVD.
-    out = np.empty_like(X)
-    if X.size == 0:
-        return out
-    scale = np.sqrt(np.einsum("...ij,...ij->...", X, X) / 3.0)
-    Y = X / np.where(scale > 0, scale, 1.0)[..., None, None]
-    _, det0 = _inverse_transpose_3x3(Y)
-    good = det0 > 1e-3
-    Z = Y[good]
-    for _ in range(iterations):
-        cof, det = _inverse_transpose_3x3(Z)
-        inv_t = cof / det[..., None, None]
-        g = np.sqrt(np.sqrt(np.einsum("...ij,...ij->...", inv_t, inv_t) / np.einsum("...ij,...ij->...", Z, Z)))
-        Z = 0.5 * (g[..., None, None] * Z + inv_t / g[..., None, None])
-    err = np.abs(np.swapaxes(Z, -1, -2) @ Z - np.eye(3)).max(axis=(-2, -1)) if Z.size else np.zeros(0)
-    converged = err < 1e-13
-    idx_good = np.flatnonzero(good.reshape(-1))
-    flat_out = out.reshape(-1, 3, 3)
-    flat_out[idx_good[converged]] = Z[converged]
-    rest = np.setdiff1d(np.arange(flat_out.shape[0]), idx_good[converged])
-    if rest.size:
-        U, _, Vt = np.linalg.svd(Y.reshape(-1, 3, 3)[rest])
-        d = np.sign(np.linalg.det(U @ Vt))
-        d = np.where(d == 0, 1.0, d)
-        U[..., :, 2] *= d[:, None]
-        flat_out[rest] = U @ Vt
-    return flat_out.reshape(X.shape)
+def _project_to_so3(X: np.ndarray) -> np.ndarray:
+    lead = X.shape[:-2]
+    out = kern.project_to_so3(kern.mat_in(X.reshape((-1, 3, 3))))
+    return np.ascontiguousarray(kern.mat_out(out)).reshape(lead + (3, 3))
 
 
 def project_to_so3(X) -> np.ndarray:
@@ -160,7 +105,9 @@ def project_to_so3(X) -> np.ndarray:
 
 
 def _rotation_mean(R: np.ndarray, w: np.ndarray) -> np.ndarray:
-    return _project_to_so3(np.einsum("...k,...kij->...ij", w, R))
+    lead, K = R.shape[:-3], R.shape[-3]
+    mean = kern.rotation_mean(kern.mat_in(kern.flat(R, lead, (K, 3, 3))), kern.scal_in(kern.flat(w, lead, (K,))))
+    return np.ascontiguousarray(kern.mat_out(mean)).reshape(lead + (3, 3))
 
 
 def rotation_mean(R, weights=None, valid=None) -> np.ndarray:

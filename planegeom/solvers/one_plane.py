@@ -2,20 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from .. import _checks
-from ..rotations import _rotation_between
+from .. import _kernels as kern
 
 __all__ = ["one_plane_hypothesis"]
-
-
-def _one_plane_hypothesis(R0, t0, n1, d1, n2, d2):
-    a = np.einsum("...ij,...j->...i", R0, n1)
-    R = _rotation_between(a, n2) @ R0
-    # Move t0 along n2 until the warped offset d1 + n2 . t equals d2.
-    step = d2 - d1 - np.einsum("...i,...i->...", n2, t0)
-    return R, t0 + step[..., None] * n2
 
 
 def one_plane_hypothesis(R0, t0, n1, d1, n2, d2):
@@ -38,8 +28,8 @@ def one_plane_hypothesis(R0, t0, n1, d1, n2, d2):
     n2 = _checks.unit_vectors(n2, "n2")
     d1 = _checks.positive(d1, "d1")
     d2 = _checks.positive(d2, "d2")
-    shape = _checks.lead_shape(R0=(R0, 2), t0=(t0, 1), n1=(n1, 1), n2=(n2, 1), d1=(d1, 0), d2=(d2, 0))
-    R0 = np.broadcast_to(R0, shape + (3, 3))
-    t0, n1, n2 = (np.broadcast_to(x, shape + (3,)) for x in (t0, n1, n2))
-    d1, d2 = (np.broadcast_to(x, shape) for x in (d1, d2))
-    return _one_plane_hypothesis(R0, t0, n1, d1, n2, d2)
+    lead = _checks.lead_shape(R0=(R0, 2), t0=(t0, 1), n1=(n1, 1), n2=(n2, 1), d1=(d1, 0), d2=(d2, 0))
+    vec = lambda x: kern.vec_in(kern.flat(x, lead, (3,)))
+    R, t = kern.one_plane(kern.mat_in(kern.flat(R0, lead, (3, 3))), vec(t0), vec(n1),
+                          kern.flat(d1, lead, ()), vec(n2), kern.flat(d2, lead, ()))
+    return kern.mat_out(R).reshape(lead + (3, 3)), kern.vec_out(t).reshape(lead + (3,))

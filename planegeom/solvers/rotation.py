@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import _checks
 from ..planes import DEFAULT_RANK_TOL, _normal_rank
-from ..rotations import _rotation_between
+from ..rotations import _align
 
 __all__ = ["RotationFit", "relpose_rotation_from_normals"]
 
@@ -60,7 +60,7 @@ def _rotation_from_normals(n1, n2, w, R0, rank_tol):
         ok = (rank == 1) & (np.linalg.norm(m2, axis=-1) > 0.5)
         a = np.where(ok[..., None], a, np.array([0.0, 0.0, 1.0]))
         b = np.where(ok[..., None], m2, np.array([0.0, 0.0, 1.0]))
-        aligned = _rotation_between(a, b) @ R0
+        aligned = _align(a, b, then=R0)
         R = np.where(degenerate[..., None, None], aligned, R)
     return R, rank, degenerate
 

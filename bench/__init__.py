@@ -1,0 +1,1 @@
+"""bench: the side-by-side runner, benchmark presets, paper-format tables and micro-benchmarks; the CLI."""

@@ -1,0 +1,82 @@
+"""The ``planegeom`` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import planegeom
+
+
+def _demo(args) -> int:
+    from .demo import DemoConfig, format_demo, run_demo
+
+    config = DemoConfig(pairs=args.pairs, planes=args.planes, outlier_ratio=args.outliers,
+                        normal_noise_deg=args.normal_noise, offset_noise_m=args.offset_noise, seed=args.seed)
+    summaries, ms = run_demo(config)
+    print(format_demo(config, summaries, ms))
+    return 0
+
+
+def _microbench(args) -> int:
+    from .core_throughput import format_report, run_core_throughput
+
+    report = run_core_throughput(pairs=args.pairs, planes=args.planes, repeats=args.repeats, seed=args.seed)
+    print(format_report(report))
+    if args.json:
+        import json
+
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="planegeom", description=planegeom.__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"planegeom {planegeom.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = sub.add_parser("demo", help="run the core's methods side by side on random plane sets and print the table")
+    demo.add_argument("--pairs", type=_positive_int, default=2000)
+    demo.add_argument("--planes", type=_positive_int, default=8, help="correspondences per pair")
+    demo.add_argument("--outliers", type=float, default=0.4, help="share of wrong correspondences, 0..1")
+    demo.add_argument("--normal-noise", type=float, default=3.0, help="plane normal noise, degrees")
+    demo.add_argument("--offset-noise", type=float, default=0.05, help="plane offset noise, metres")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=_demo)
+
+    mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
+    mb.add_argument("--pairs", type=_positive_int, default=10000)
+    mb.add_argument("--planes", type=_positive_int, default=8)
+    mb.add_argument("--repeats", type=_positive_int, default=7)
+    mb.add_argument("--seed", type=int, default=0)
+    mb.add_argument("--json", help="also write the report to this JSON file")
+    mb.set_defaults(func=_microbench)
+    return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        print(f"planegeom: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

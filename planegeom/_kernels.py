@@ -1,0 +1,233 @@
+"""Elementwise kernels of the core's fast path, on component-first, batch-last arrays.
+
+numpy runs an elementwise operation fastest as one long contiguous loop. The public layout
+(..., M, 3) puts a length-3 axis innermost, which makes every broadcast or strided operation a
+short inner loop (four to six times slower, measured). The hot functions therefore convert once to
+this layout, compute with plain elementwise arithmetic, and hand back transposed views:
+
+* a vector field is (3, *S), a 3x3 matrix field (3, 3, *S) with entry [i, j], a scalar field S;
+* S ends with the flattened batch axis N (e.g. (M, N) for M planes per problem, (K, N) for K poses).
+
+Everything here is private and unvalidated; callers check their inputs first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# --- layout conversion -------------------------------------------------------------------------
+
+
+def flat(x: np.ndarray, lead: tuple[int, ...], core: tuple[int, ...]) -> np.ndarray:
+    """Broadcast x to lead + core and flatten the batch: (N,) + core with N = prod(lead)."""
+    return np.broadcast_to(x, lead + core).reshape((int(np.prod(lead)),) + core)
+
+
+def vec_in(x: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (3, N) or (N, M, 3) -> (3, M, N), contiguous."""
+    return np.ascontiguousarray(x.T if x.ndim == 2 else x.transpose(2, 1, 0))
+
+
+def vec_out(v: np.ndarray) -> np.ndarray:
+    """Inverse of ``vec_in`` (a view)."""
+    return v.T if v.ndim == 2 else v.transpose(2, 1, 0)
+
+
+def mat_in(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) -> (3, 3, N) or (N, K, 3, 3) -> (3, 3, K, N), contiguous, entry [i, j] kept."""
+    return np.ascontiguousarray(R.transpose(1, 2, 0) if R.ndim == 3 else R.transpose(2, 3, 1, 0))
+
+
+def mat_out(R: np.ndarray) -> np.ndarray:
+    """Inverse of ``mat_in`` (a view)."""
+    return R.transpose(2, 0, 1) if R.ndim == 3 else R.transpose(3, 2, 0, 1)
+
+
+def scal_in(x: np.ndarray) -> np.ndarray:
+    """(N,) -> (N,) or (N, M) -> (M, N), contiguous."""
+    return np.ascontiguousarray(x.T)
+
+
+def scal_out(x: np.ndarray) -> np.ndarray:
+    """Inverse of ``scal_in`` (a view); also (K, M, N) -> (N, K, M)."""
+    return x.transpose(2, 0, 1) if x.ndim == 3 else x.T
+
+
+# --- small linear algebra ----------------------------------------------------------------------
+
+
+def dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a, b):
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def matvec(R, v):
+    """R (3, 3, *A) times v (3, *B) -> (3, *broadcast(A, B))."""
+    return np.stack([R[i, 0] * v[0] + R[i, 1] * v[1] + R[i, 2] * v[2] for i in range(3)])
+
+
+def matTvec(R, v):
+    """R^T v for R (3, 3, *A) and v (3, *B)."""
+    return np.stack([R[0, j] * v[0] + R[1, j] * v[1] + R[2, j] * v[2] for j in range(3)])
+
+
+# --- rotations ---------------------------------------------------------------------------------
+
+
+def rotation_between(a, b, then=None):
+    """The smallest rotation taking unit a onto unit b, times ``then`` (3, 3, *S) when given.
+
+    Rodrigues: with v = a x b and c = a . b, R = c I + [v]x + v v^T / (1 + c) (using |v|^2 = 1 - c^2).
+    For a . b < -1 + 1e-12 the half-turn about the coordinate axis least aligned with a (made
+    orthogonal to a) is used. Hand-written because scipy's ``Rotation.align_vectors`` is not batched.
+    """
+    v = cross(a, b)
+    c = dot(a, b)
+    antipodal = c < -1.0 + 1e-12
+    k = 1.0 / np.where(antipodal, 1.0, 1.0 + c)
+    shape = c.shape if then is None else np.broadcast_shapes(c.shape, then.shape[2:])
+    if then is None:
+        then = np.zeros((3, 3) + shape)
+        then[0, 0] = then[1, 1] = then[2, 2] = 1.0
+    out = np.empty((3, 3) + shape)
+    for j in range(3):
+        col = then[:, j]
+        w = (v[0] * col[0] + v[1] * col[1] + v[2] * col[2]) * k  # (v^T then)_j / (1 + c)
+        out[0, j] = c * col[0] - v[2] * col[1] + v[1] * col[2] + v[0] * w
+        out[1, j] = c * col[1] + v[2] * col[0] - v[0] * col[2] + v[1] * w
+        out[2, j] = c * col[2] - v[1] * col[0] + v[0] * col[1] + v[2] * w
+    if np.any(antipodal):
+        aa = np.broadcast_to(a, (3,) + shape)[:, antipodal].T  # (n, 3)
+        e = np.eye(3)[np.argmin(np.abs(aa), axis=-1)]
+        u = e - np.sum(e * aa, axis=-1, keepdims=True) * aa
+        u /= np.linalg.norm(u, axis=-1, keepdims=True)
+        half_turn = 2.0 * u[:, :, None] * u[:, None, :] - np.eye(3)
+        then_sel = np.broadcast_to(then, (3, 3) + shape)[:, :, antipodal].transpose(2, 0, 1)
+        out[:, :, antipodal] = (half_turn @ then_sel).transpose(1, 2, 0)
+    return out
+
+
+def polar_newton(Y, max_iterations: int = 30):
+    """Orthogonal polar factor of Y (3, 3, *S) by the scaled Newton iteration.
+
+    Z <- (g Z + Z^-T / g) / 2 with g = sqrt(|Z^-1|_F / |Z|_F) (Higham, SIAM J. Sci. Stat. Comput.
+    1986). Returns (Z, converged (*S)); a row converges once a step changes it by < 1e-10, after
+    which quadratic convergence has made the new iterate exact to rounding.
+    """
+    z = [Y[i, j] for i in range(3) for j in range(3)]
+    converged = np.zeros(Y.shape[2:], dtype=bool)
+    for _ in range(max_iterations):
+        z00, z01, z02, z10, z11, z12, z20, z21, z22 = z
+        cof = [z11 * z22 - z12 * z21, z12 * z20 - z10 * z22, z10 * z21 - z11 * z20,
+               z02 * z21 - z01 * z22, z00 * z22 - z02 * z20, z01 * z20 - z00 * z21,
+               z01 * z12 - z02 * z11, z02 * z10 - z00 * z12, z00 * z11 - z01 * z10]
+        det = z00 * cof[0] + z01 * cof[1] + z02 * cof[2]
+        inv_t = [c / det for c in cof]  # (Z^-1)^T = cofactor matrix / det
+        g = np.sqrt(np.sqrt(sum(c * c for c in inv_t) / sum(a * a for a in z)))
+        new = [0.5 * (g * a + c / g) for a, c in zip(z, inv_t)]
+        delta = np.maximum.reduce([np.abs(a - b) for a, b in zip(new, z)])
+        z = new
+        converged = delta < 1e-10
+        if converged.all():
+            break
+    return np.stack(z).reshape((3, 3) + Y.shape[2:]), converged
+
+
+def project_to_so3(X):
+    """Nearest rotation (Frobenius) of each X (3, 3, *S), det +1; Newton where well-conditioned, else SVD."""
+    scale = np.sqrt(sum(X[i, j] ** 2 for i in range(3) for j in range(3)) / 3.0)
+    Y = X / np.where(scale > 0, scale, 1.0)
+    good = dot(Y[:, 0], cross(Y[:, 1], Y[:, 2])) > 1e-3  # det of the normalised matrix
+    out = np.empty_like(Y)
+    done = np.zeros(good.shape, bool)
+    if good.all():
+        out[...], done = polar_newton(Y)
+    elif good.any():
+        Z, conv = polar_newton(Y[:, :, good])
+        out[:, :, good] = Z
+        done[good] = conv
+    if not done.all():
+        rest = ~done
+        U, _, Vt = np.linalg.svd(Y[:, :, rest].transpose(2, 0, 1))
+        d = np.sign(np.linalg.det(U @ Vt))
+        U[..., :, 2] *= np.where(d == 0, 1.0, d)[:, None]
+        out[:, :, rest] = (U @ Vt).transpose(1, 2, 0)
+    return out
+
+
+def rotation_mean(R, w):
+    """Chordal L2 mean of rotations R (3, 3, K, *S) with weights w (K, *S) summing to 1 over K:
+    the projection of the weighted sum onto SO(3) (Hartley et al., IJCV 2013)."""
+    return project_to_so3(np.sum(R * w, axis=2))
+
+
+def weighted_pose_mean(R, t, w_r, w_t):
+    """``rotation_mean`` of R (3, 3, K, N) with w_r, and the w_t-weighted mean of t (3, K, N)."""
+    return rotation_mean(R, w_r), np.sum(t * w_t, axis=1)
+
+
+# --- planes and poses --------------------------------------------------------------------------
+
+
+def official_warp_scale(s, d1, offset_eps: float):
+    """Signed warped offsets as the official warp computes them: it divides by (|p| + eps)^2 instead of
+    |p|^2 (research/nopesac_official.md 1.5), which scales s by (d1 / (d1 + eps))^2. eps = 0: unchanged."""
+    return s * (d1 / (d1 + offset_eps)) ** 2 if offset_eps else s
+
+
+def one_plane(R0, t0, n1, d1, n2, d2):
+    """One-plane hypotheses: R0 (3, 3, *A), t0 (3, *A), planes (3, *S) / S with A broadcasting to S."""
+    R = rotation_between(matvec(R0, n1), n2, then=R0)
+    step = d2 - d1 - dot(n2, t0)
+    return R, t0 + step * n2
+
+
+def warp_terms(R, t, n1, d1, offset_eps: float = 0.0):
+    """For hypotheses R (3, 3, K, N), t (3, K, N) and view-1 planes n1 (3, M, N), d1 (M, N): the warped
+    normals R_k n1_j (3, K, M, N) and signed warped offsets d1 + (R_k n1_j) . t_k (K, M, N)."""
+    K, M, N = R.shape[2], n1.shape[1], n1.shape[2]
+    Rn = np.empty((3, K, M, N))
+    tmp = np.empty((K, M, N))  # products go through one scratch array: large temporaries cost page faults
+    for i in range(3):
+        np.multiply(R[i, 0, :, None], n1[0], out=Rn[i])
+        for j in (1, 2):
+            Rn[i] += np.multiply(R[i, j, :, None], n1[j], out=tmp)
+    u = matTvec(R, t)[:, :, None, :]  # R^T t, so that (R n1) . t = n1 . (R^T t)
+    s = np.multiply(u[0], n1[0])
+    for j in (1, 2):
+        s += np.multiply(u[j], n1[j], out=tmp)
+    s += d1
+    return Rn, official_warp_scale(s, d1, offset_eps)
+
+
+def costs(R, t, n1, d1, n2, d2, offset_eps: float = 0.0):
+    """Rotation and translation costs (K, M, N) of hypotheses R (3, 3, K, N), t (3, K, N) against
+    correspondences n1, n2 (3, M, N), d1, d2 (M, N); paper Eq. (16), see ``planegeom.plane_costs``."""
+    Rn, s = warp_terms(R, t, n1, d1, offset_eps)
+    for i in range(3):
+        Rn[i] -= n2[i]
+        Rn[i] *= Rn[i]
+    cost_r2 = Rn[0]
+    cost_r2 += Rn[1]
+    cost_r2 += Rn[2]
+    # |s n' - d2 n2|^2 = (s - d2)^2 + s d2 |n' - n2|^2 for unit n', n2: no cancellation near zero cost.
+    cost_t = np.subtract(s, d2, out=Rn[1])
+    cost_t *= cost_t
+    s *= d2
+    s *= cost_r2
+    cost_t += s
+    np.maximum(cost_t, 0.0, out=cost_t)
+    np.sqrt(cost_t, out=cost_t)
+    return np.sqrt(cost_r2, out=cost_r2), cost_t
+
+
+def residuals(R, t, n1, d1, n2, d2):
+    """Angle (degrees) between R_k n1_j and n2_j, and |d1 + (R_k n1_j) . t_k - d2_j| (metres), (K, M, N)."""
+    Rn, s = warp_terms(R, t, n1, d1)
+    cos = dot(Rn, n2)
+    sin = np.sqrt(np.maximum(sum(c * c for c in cross(Rn, n2)), 0.0))
+    s -= d2
+    return np.degrees(np.arctan2(sin, cos)), np.abs(s, out=s)
