@@ -80,14 +80,23 @@ def matTvec(R, v):
 def rotation_between(a, b, then=None):
     """The smallest rotation taking unit a onto unit b, times ``then`` (3, 3, *S) when given.
 
-    Rodrigues: with v = a x b and c = a . b, R = c I + [v]x + v v^T / (1 + c) (using |v|^2 = 1 - c^2).
-    For a . b < -1 + 1e-12 the half-turn about the coordinate axis least aligned with a (made
-    orthogonal to a) is used. Hand-written because scipy's ``Rotation.align_vectors`` is not batched.
+    Rodrigues with the axis u of v = a x b and the angle's cosine c and sine s: R = c I + [v]x + q v v^T,
+    q = 1 / (1 + c) for c > 0 and (1 - c) / s^2 otherwise (the two are equal; each is exact where the
+    other cancels). Inputs are renormalised and (c, s) rescaled to c^2 + s^2 = 1, so R is orthonormal
+    to rounding for any input. Where a and b are within 1e-6 of opposite the axis of a x b is too
+    uncertain, and a half-turn that maps a onto b is used instead (about the bisector a + b, or, for
+    |a + b| <= 1e-8, about an axis orthogonal to a - b): it differs from the smallest rotation by
+    at most about 1e-6 rad. Hand-written because scipy's ``Rotation.align_vectors`` is not batched.
     """
+    a = a / np.sqrt(dot(a, a))
+    b = b / np.sqrt(dot(b, b))
     v = cross(a, b)
+    s_raw = np.sqrt(dot(v, v))
     c = dot(a, b)
-    antipodal = c < -1.0 + 1e-12
-    k = 1.0 / np.where(antipodal, 1.0, 1.0 + c)
+    r = np.hypot(s_raw, c)
+    c, s = c / r, s_raw / r
+    v *= s / np.where(s_raw > 0, s_raw, 1.0)
+    q = np.where(c > 0, 1.0 / np.where(c > 0, 1.0 + c, 1.0), (1.0 - c) / np.where(s > 0, s * s, 1.0))
     shape = c.shape if then is None else np.broadcast_shapes(c.shape, then.shape[2:])
     if then is None:
         then = np.zeros((3, 3) + shape)
@@ -95,18 +104,24 @@ def rotation_between(a, b, then=None):
     out = np.empty((3, 3) + shape)
     for j in range(3):
         col = then[:, j]
-        w = (v[0] * col[0] + v[1] * col[1] + v[2] * col[2]) * k  # (v^T then)_j / (1 + c)
+        w = (v[0] * col[0] + v[1] * col[1] + v[2] * col[2]) * q  # q (v^T then)_j
         out[0, j] = c * col[0] - v[2] * col[1] + v[1] * col[2] + v[0] * w
         out[1, j] = c * col[1] + v[2] * col[0] - v[0] * col[2] + v[1] * w
         out[2, j] = c * col[2] - v[1] * col[0] + v[0] * col[1] + v[2] * w
-    if np.any(antipodal):
-        aa = np.broadcast_to(a, (3,) + shape)[:, antipodal].T  # (n, 3)
-        e = np.eye(3)[np.argmin(np.abs(aa), axis=-1)]
-        u = e - np.sum(e * aa, axis=-1, keepdims=True) * aa
+    near_opposite = (c <= 0) & (s < 1e-6)
+    if np.any(near_opposite):
+        aa = np.broadcast_to(a, (3,) + shape)[:, near_opposite].T  # (n, 3)
+        bb = np.broadcast_to(b, (3,) + shape)[:, near_opposite].T
+        bisector = aa + bb
+        blen = np.linalg.norm(bisector, axis=-1, keepdims=True)
+        m = (aa - bb) / np.linalg.norm(aa - bb, axis=-1, keepdims=True)
+        e = np.eye(3)[np.argmin(np.abs(m), axis=-1)]
+        ortho = e - np.sum(e * m, axis=-1, keepdims=True) * m
+        u = np.where(blen > 1e-8, bisector, ortho)
         u /= np.linalg.norm(u, axis=-1, keepdims=True)
         half_turn = 2.0 * u[:, :, None] * u[:, None, :] - np.eye(3)
-        then_sel = np.broadcast_to(then, (3, 3) + shape)[:, :, antipodal].transpose(2, 0, 1)
-        out[:, :, antipodal] = (half_turn @ then_sel).transpose(1, 2, 0)
+        then_sel = np.broadcast_to(then, (3, 3) + shape)[:, :, near_opposite].transpose(2, 0, 1)
+        out[:, :, near_opposite] = (half_turn @ then_sel).transpose(1, 2, 0)
     return out
 
 
@@ -207,18 +222,28 @@ def costs(R, t, n1, d1, n2, d2, offset_eps: float = 0.0):
     """Rotation and translation costs (K, M, N) of hypotheses R (3, 3, K, N), t (3, K, N) against
     correspondences n1, n2 (3, M, N), d1, d2 (M, N); paper Eq. (16), see ``planegeom.plane_costs``."""
     Rn, s = warp_terms(R, t, n1, d1, offset_eps)
+    # |s n' - d2 n2|^2 = (s - d2)^2 + s d2 |n' - n2|^2 for unit n', n2, a sum of non-negative terms where
+    # s d2 >= 0. Where the warped offset is negative (the plane seen from the other side) it cancels, so
+    # those entries are computed directly from the foot points.
+    behind = s < 0
+    direct = None
+    if np.any(behind):
+        sb = s[behind]
+        d2b = np.broadcast_to(d2, s.shape)[behind]
+        direct = sum((sb * Rn[i][behind] - d2b * np.broadcast_to(n2[i], s.shape)[behind]) ** 2 for i in range(3))
     for i in range(3):
         Rn[i] -= n2[i]
         Rn[i] *= Rn[i]
     cost_r2 = Rn[0]
     cost_r2 += Rn[1]
     cost_r2 += Rn[2]
-    # |s n' - d2 n2|^2 = (s - d2)^2 + s d2 |n' - n2|^2 for unit n', n2: no cancellation near zero cost.
     cost_t = np.subtract(s, d2, out=Rn[1])
     cost_t *= cost_t
     s *= d2
     s *= cost_r2
     cost_t += s
+    if direct is not None:
+        cost_t[behind] = direct
     np.maximum(cost_t, 0.0, out=cost_t)
     np.sqrt(cost_t, out=cost_t)
     return np.sqrt(cost_r2, out=cost_r2), cost_t

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import _checks
 from .pose import Pose
+from .rotations import _quat_wxyz_to_matrix
 
 __all__ = [
     "HABITAT_FLIP",
@@ -49,14 +50,17 @@ def pose_to_habitat(R, t):
     return _flip_pose(_checks.rotations(R, "R"), _checks.as_float(t, "t", trailing=(3,)))
 
 
-def pose_from_official(position, rotation_wxyz) -> Pose:
+def pose_from_official(position, rotation_wxyz, *, normalize: bool = False) -> Pose:
     """``cam2_from_cam1`` in OpenCV axes from an official / SparsePlanes ``rel_pose``.
 
     position: (..., 3) metres, camera 1's centre in camera 2's Habitat frame;
-    rotation_wxyz: (..., 4) unit quaternion (w, x, y, z), either sign.
+    rotation_wxyz: (..., 4) unit quaternion (w, x, y, z), either sign (``normalize`` accepts any
+    non-zero quaternion, e.g. a k-means centre).
     """
-    R_h = Pose.from_quat_wxyz(rotation_wxyz, position).R
-    R, t = _flip_pose(R_h, _checks.as_float(position, "position", trailing=(3,)))
+    t_h = _checks.as_float(position, "position", trailing=(3,))
+    R_h = _quat_wxyz_to_matrix(rotation_wxyz, normalize, "rotation_wxyz")
+    _checks.lead_shape(position=(t_h, 1), rotation_wxyz=(R_h, 2))
+    R, t = _flip_pose(R_h, t_h)
     return Pose(R, t)
 
 

@@ -128,9 +128,10 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
     u = np.zeros(lead + (K1 + 1,))
     v = np.zeros(lead + (K2 + 1,))
     finite_mu, finite_nu = np.isfinite(log_mu), np.isfinite(log_nu)
-    for _ in range(iters):
-        u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
-        v = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
+    with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
+        for _ in range(iters):
+            u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
+            v = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
     return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
 
 

@@ -49,7 +49,8 @@ class RansacOptions:
     seed: int = 0
 
     def __post_init__(self):
-        if self.sample_size not in (2, 3):
+        if isinstance(self.sample_size, bool) or not isinstance(self.sample_size, (int, np.integer)) \
+                or self.sample_size not in (2, 3):
             raise ValueError(f"sample_size: expected 2 or 3, got {self.sample_size!r}")
         _checks.finite_scalar(self.angle_threshold_deg, "angle_threshold_deg", positive_only=True)
         _checks.finite_scalar(self.offset_threshold_m, "offset_threshold_m", positive_only=True)

@@ -30,13 +30,17 @@ def quat_wxyz_to_matrix(q, *, normalize: bool = False) -> np.ndarray:
     in which case any non-zero quaternion is normalised first.
     Returns (..., 3, 3). q and -q give the same matrix.
     """
-    q = _checks.as_float(q, "q", trailing=(4,))
+    return _quat_wxyz_to_matrix(q, normalize, "q")
+
+
+def _quat_wxyz_to_matrix(q, normalize: bool, name: str) -> np.ndarray:
+    q = _checks.as_float(q, name, trailing=(4,))
     norms = np.linalg.norm(q, axis=-1)
     if np.any(norms < 1e-12):
-        raise ValueError("q: zero quaternion")
+        raise ValueError(f"{name}: zero quaternion")
     if not normalize and np.any(np.abs(norms - 1.0) > _checks.QUAT_TOL):
         worst = norms.flat[np.argmax(np.abs(norms - 1.0))]
-        raise ValueError(f"q: expected unit quaternions (w, x, y, z), got norm {worst:.6g}; pass normalize=True")
+        raise ValueError(f"{name}: expected unit quaternions (w, x, y, z), got norm {worst:.6g}; pass normalize=True")
     flat = q.reshape(-1, 4)
     if flat.shape[0] == 0:
         return np.zeros(q.shape[:-1] + (3, 3))
@@ -77,10 +81,10 @@ def _align(a: np.ndarray, b: np.ndarray, then: np.ndarray | None = None) -> np.n
 def rotation_between(a, b) -> np.ndarray:
     """The smallest rotation taking unit vector a onto unit vector b: ``R @ a = b``.
 
-    a, b: (..., 3) unit vectors (broadcast). Returns (..., 3, 3).
-    The rotation axis is a x b and the angle is the angle between a and b. For exactly opposite
-    vectors (a . b < -1 + 1e-12) the smallest rotation is not unique; the half-turn about the
-    coordinate axis least aligned with a (made orthogonal to a) is returned.
+    a, b: (..., 3) unit vectors (broadcast). Returns (..., 3, 3), a proper rotation to rounding.
+    The rotation axis is a x b and the angle is the angle between a and b. Within 1e-6 of exactly
+    opposite vectors, where that axis is not determined, a half-turn that maps a onto b is returned
+    (it differs from the smallest rotation by at most about 1e-6 rad).
     """
     a = _checks.unit_vectors(a, "a")
     b = _checks.unit_vectors(b, "b")

@@ -30,8 +30,9 @@ class PlanePoseFit:
 
 
 def _closed_form(n1, d1, n2, d2, w, R0, t0, rank_tol):
-    R, rank, _ = _rotation_from_normals(n1, n2, w, R0, rank_tol)
-    t, _, _ = _translation_from_offsets(n2, d1, d2, w, t0, rank_tol)
+    # Both solvers need the rank of the weighted view-2 normals; the translation's eigen-decomposition gives it.
+    t, rank, _ = _translation_from_offsets(n2, d1, d2, w, t0, rank_tol)
+    R, _, _ = _rotation_from_normals(n1, n2, w, R0, rank_tol, rank)
     return R, t, rank
 
 

@@ -39,6 +39,8 @@ def _kabsch(n1: np.ndarray, n2: np.ndarray, w: np.ndarray) -> np.ndarray:
 def _common_directions(n1: np.ndarray, n2: np.ndarray, w: np.ndarray):
     # Weighted mean directions of a (nearly) parallel normal set; normals pointing the opposite way of
     # the heaviest one are flipped first (in both views alike), so antiparallel planes do not cancel.
+    if n1.shape[-2] == 0:
+        return [np.zeros(n1.shape[:-2] + (3,))] * 2
     ref = np.take_along_axis(n1, np.argmax(w, axis=-1)[..., None, None], axis=-2)
     s = np.where((n1 * ref).sum(axis=-1) < 0, -w, w)
     out = []
@@ -49,8 +51,9 @@ def _common_directions(n1: np.ndarray, n2: np.ndarray, w: np.ndarray):
     return out
 
 
-def _rotation_from_normals(n1, n2, w, R0, rank_tol):
-    rank, _ = _normal_rank(n2, w, rank_tol)
+def _rotation_from_normals(n1, n2, w, R0, rank_tol, rank=None):
+    if rank is None:
+        rank, _ = _normal_rank(n2, w, rank_tol)
     R = _kabsch(n1, n2, w)
     degenerate = rank < 2
     if np.any(degenerate):
