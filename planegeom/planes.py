@@ -105,7 +105,7 @@ def warp_planes(normals, offsets, R, t):
     if n.ndim < 2:
         raise ValueError(f"normals: expected shape (..., M, 3), got {n.shape}")
     d = _checks.as_float(offsets, "offsets")
-    if d.shape[-1:] != n.shape[-2:-1] or d.ndim != n.ndim - 1:
+    if d.ndim < 1 or d.shape[-1] != n.shape[-2]:
         raise ValueError(f"offsets: expected shape (..., {n.shape[-2]}) to match normals {n.shape}, got {d.shape}")
     R = _checks.rotations(R, "R")
     t = _checks.as_float(t, "t", trailing=(3,))

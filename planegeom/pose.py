@@ -71,7 +71,8 @@ class Pose:
     def __getitem__(self, index) -> "Pose":
         if not self.shape:
             raise IndexError("an unbatched Pose cannot be indexed")
-        return Pose(self.R[index], self.t[index])
+        index = index if isinstance(index, tuple) else (index,)
+        return Pose(self.R[index + (slice(None), slice(None))], self.t[index + (slice(None),)])
 
     def __repr__(self) -> str:
         if not self.shape:
