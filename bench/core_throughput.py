@@ -1,12 +1,12 @@
 """Micro-benchmark of the core: pairs per second on batches of random pairs, on one core.
 
-Stages, each timed as the median over ``repeats`` runs on the same batch (``pairs`` problems of
+Stages, each timed over ``repeats`` runs on the same batch (median and best reported; ``pairs`` problems of
 ``planes`` correspondences, 40 % of them wrong, 3 deg / 5 cm plane noise):
 
 * the public functions one by one: ``warp_planes``, ``one_plane_hypothesis`` (M per pair),
   ``plane_costs`` (M + 1 hypotheses x M correspondences), the soft-inlier scores, each ``fuse_*``;
-* the one-plane pipeline per fusion rule, as chained public calls (warp + hypotheses + costs +
-  scores + fusion) and as the ``oneplane_ransac`` driver;
+* the one-plane pipeline per fusion rule: ``warp_planes`` plus the ``oneplane_ransac`` driver
+  (hypotheses + costs + scores + fusion in one call), and the same steps as chained public calls;
 * the closed form: ``relpose_rotation_from_normals`` + ``relpose_translation_from_offsets``.
 
 The process is pinned to one CPU (``os.sched_setaffinity``) and BLAS pools are limited to one
@@ -40,14 +40,23 @@ def _pin_one_core() -> str:
         return "not pinned (sched_setaffinity unavailable)"
 
 
-def _median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
+def _malloc_settings() -> str:
+    # glibc returns freed memory at the top of the heap to the system, so numpy's large temporaries are
+    # page-faulted in again on every call; raising these thresholds avoids that (reported, never set here).
+    names = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES")
+    found = [f"{k}={os.environ[k]}" for k in names if k in os.environ]
+    return ", ".join(found) if found else "glibc defaults"
+
+
+def _times(fn, repeats: int) -> tuple[float, float]:
+    """(median, best) wall time of ``fn`` over ``repeats`` runs after one warm-up run."""
+    fn()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
         times.append(time.perf_counter() - start)
-    return float(np.median(times))
+    return float(np.median(times)), float(np.min(times))
 
 
 def run_core_throughput(pairs: int = 10_000, planes: int = 8, repeats: int = 7, seed: int = 0) -> dict:
@@ -95,20 +104,21 @@ def run_core_throughput(pairs: int = 10_000, planes: int = 8, repeats: int = 7, 
         stages[f"pipeline {name} (chained public calls)"] = chained(name)
     for name in fusions:
         opts = pg.OnePlaneOptions(fusion=name)
-        stages[f"pipeline {name} (oneplane_ransac)"] = (
-            lambda o=opts: pg.oneplane_ransac(R0, t0, n1, d1, n2, d2, options=o))
+        stages[f"pipeline {name} (warp_planes + oneplane_ransac)"] = (
+            lambda o=opts: (pg.warp_planes(n1, d1, R0, t0), pg.oneplane_ransac(R0, t0, n1, d1, n2, d2, options=o)))
     stages["closed form (rotation + translation)"] = lambda: (
         pg.relpose_rotation_from_normals(n1, n2, R0=R0), pg.relpose_translation_from_offsets(n2, d1, d2, t0=t0))
     stages["relpose_closed_form"] = lambda: pg.relpose_closed_form(n1, d1, n2, d2, R0=R0, t0=t0)
 
     results = {}
     for name, fn in stages.items():
-        seconds = _median_time(fn, repeats)
-        results[name] = {"seconds": seconds, "pairs_per_s": pairs / seconds}
+        median, best = _times(fn, repeats)
+        results[name] = {"seconds": median, "pairs_per_s": pairs / median, "best_seconds": best,
+                         "best_pairs_per_s": pairs / best}
     return {
         "pairs": pairs, "planes": planes, "repeats": repeats, "seed": seed,
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "cpu": platform.processor() or platform.machine(),
-                    "cores": pinned},
+                    "cores": pinned, "malloc": _malloc_settings()},
         "stages": results,
         "targets": TARGETS,
     }
@@ -118,19 +128,24 @@ def format_report(report: dict) -> str:
     stages = report["stages"]
     width = max(len(k) for k in stages)
     lines = [f"planegeom core throughput: {report['pairs']} pairs x {report['planes']} correspondences, "
-             f"median of {report['repeats']} runs, {report['machine']['cores']}",
-             f"{'stage'.ljust(width)} | {'ms/batch':>9} | {'pairs/s':>11}", "-" * (width + 26)]
+             f"median of {report['repeats']} runs, {report['machine']['cores']}, allocator: {report['machine']['malloc']}",
+             f"{'stage'.ljust(width)} | {'ms/batch':>9} | {'pairs/s':>11} | {'best pairs/s':>12}", "-" * (width + 41)]
     for name, r in stages.items():
-        lines.append(f"{name.ljust(width)} | {1e3 * r['seconds']:9.2f} | {r['pairs_per_s']:11,.0f}")
-    lines.append("-" * (width + 26))
-    worst_pipeline = min(r["pairs_per_s"] for k, r in stages.items() if k.startswith("pipeline") and "chained" in k)
+        lines.append(f"{name.ljust(width)} | {1e3 * r['seconds']:9.2f} | {r['pairs_per_s']:11,.0f} | "
+                     f"{r['best_pairs_per_s']:12,.0f}")
+    lines.append("-" * (width + 41))
+    pipeline = min(r["pairs_per_s"] for k, r in stages.items() if k.startswith("pipeline") and "oneplane_ransac" in k)
+    chained = min(r["pairs_per_s"] for k, r in stages.items() if k.startswith("pipeline") and "chained" in k)
     closed = stages["closed form (rotation + translation)"]["pairs_per_s"]
-    for label, value, target in (("slowest one-plane pipeline (chained public calls)", worst_pipeline,
+    for label, value, target in (("slowest one-plane pipeline (warp_planes + oneplane_ransac)", pipeline,
+                                  TARGETS["oneplane pipeline (each fusion)"]),
+                                 ("slowest one-plane pipeline as chained public calls", chained,
                                   TARGETS["oneplane pipeline (each fusion)"]),
                                  ("closed form (rotation + translation)", closed,
                                   TARGETS["closed form (rotation + translation)"])):
         verdict = "meets" if value >= target else "MISSES"
-        lines.append(f"{label}: {value:,.0f} pairs/s, {verdict} the target of {target:,} ({value / target:.2f}x)")
+        lines.append(f"{label}: {value:,.0f} pairs/s (median), {verdict} the target of {target:,} "
+                     f"({value / target:.2f}x)")
     return "\n".join(lines)
 
 

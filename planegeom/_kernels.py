@@ -91,23 +91,44 @@ def rotation_between(a, b, then=None):
     a = a / np.sqrt(dot(a, a))
     b = b / np.sqrt(dot(b, b))
     v = cross(a, b)
-    s_raw = np.sqrt(dot(v, v))
+    s = np.sqrt(dot(v, v))
     c = dot(a, b)
-    r = np.hypot(s_raw, c)
-    c, s = c / r, s_raw / r
-    v *= s / np.where(s_raw > 0, s_raw, 1.0)
-    q = np.where(c > 0, 1.0 / np.where(c > 0, 1.0 + c, 1.0), (1.0 - c) / np.where(s > 0, s * s, 1.0))
+    r = np.hypot(s, c)
+    v /= np.where(s > 0, r, np.inf)  # v now has norm s / r, the rescaled sine
+    c /= r
+    s /= r
+    # q, computed in place: 1 / (1 + c) where c > 0, else (1 - c) / s^2 (s = 0 only at c = +-1: q unused).
+    pos = c > 0
+    q = np.where(pos, 1.0 + c, s * s)
+    q = np.divide(np.where(pos, 1.0, 1.0 - c), q, out=q, where=q > 0)
     shape = c.shape if then is None else np.broadcast_shapes(c.shape, then.shape[2:])
     if then is None:
         then = np.zeros((3, 3) + shape)
         then[0, 0] = then[1, 1] = then[2, 2] = 1.0
     out = np.empty((3, 3) + shape)
+    w = np.empty(shape)
+    tmp = np.empty(shape)
     for j in range(3):
         col = then[:, j]
-        w = (v[0] * col[0] + v[1] * col[1] + v[2] * col[2]) * q  # q (v^T then)_j
-        out[0, j] = c * col[0] - v[2] * col[1] + v[1] * col[2] + v[0] * w
-        out[1, j] = c * col[1] + v[2] * col[0] - v[0] * col[2] + v[1] * w
-        out[2, j] = c * col[2] - v[1] * col[0] + v[0] * col[1] + v[2] * w
+        np.multiply(v[0], col[0], out=w)
+        w += np.multiply(v[1], col[1], out=tmp)
+        w += np.multiply(v[2], col[2], out=tmp)
+        w *= q  # q (v^T then)_j
+        # row 0: c col0 - v2 col1 + v1 col2; row 1: c col1 + v2 col0 - v0 col2; row 2: c col2 - v1 col0 + v0 col1
+        for i, (p1, q1, p2, q2) in enumerate(((2, 1, 1, 2), (2, 0, 0, 2), (1, 0, 0, 1))):
+            o = out[i, j]
+            np.multiply(c, col[i], out=o)
+            term = np.multiply(v[p1], col[q1], out=tmp)
+            if i == 1:
+                o += term
+            else:
+                o -= term
+            term = np.multiply(v[p2], col[q2], out=tmp)
+            if i == 1:
+                o -= term
+            else:
+                o += term
+            o += np.multiply(v[i], w, out=tmp)
     near_opposite = (c <= 0) & (s < 1e-6)
     if np.any(near_opposite):
         aa = np.broadcast_to(a, (3,) + shape)[:, near_opposite].T  # (n, 3)
@@ -176,12 +197,12 @@ def project_to_so3(X):
 def rotation_mean(R, w):
     """Chordal L2 mean of rotations R (3, 3, K, *S) with weights w (K, *S) summing to 1 over K:
     the projection of the weighted sum onto SO(3) (Hartley et al., IJCV 2013)."""
-    return project_to_so3(np.sum(R * w, axis=2))
+    return project_to_so3(np.einsum("ijk...,k...->ij...", R, w))
 
 
 def weighted_pose_mean(R, t, w_r, w_t):
     """``rotation_mean`` of R (3, 3, K, N) with w_r, and the w_t-weighted mean of t (3, K, N)."""
-    return rotation_mean(R, w_r), np.sum(t * w_t, axis=1)
+    return rotation_mean(R, w_r), np.einsum("ik...,k...->i...", t, w_t)
 
 
 # --- planes and poses --------------------------------------------------------------------------
@@ -200,53 +221,59 @@ def one_plane(R0, t0, n1, d1, n2, d2):
     return R, t0 + step * n2
 
 
-def warp_terms(R, t, n1, d1, offset_eps: float = 0.0):
-    """For hypotheses R (3, 3, K, N), t (3, K, N) and view-1 planes n1 (3, M, N), d1 (M, N): the warped
-    normals R_k n1_j (3, K, M, N) and signed warped offsets d1 + (R_k n1_j) . t_k (K, M, N)."""
-    K, M, N = R.shape[2], n1.shape[1], n1.shape[2]
-    Rn = np.empty((3, K, M, N))
-    tmp = np.empty((K, M, N))  # products go through one scratch array: large temporaries cost page faults
-    for i in range(3):
-        np.multiply(R[i, 0, :, None], n1[0], out=Rn[i])
-        for j in (1, 2):
-            Rn[i] += np.multiply(R[i, j, :, None], n1[j], out=tmp)
-    u = matTvec(R, t)[:, :, None, :]  # R^T t, so that (R n1) . t = n1 . (R^T t)
+def _signed_offsets(R, t, n1, d1, offset_eps, tmp):
+    """Signed warped offsets d1 + (R_k n1_j) . t_k, (K, M, N), via n1 . (R^T t); ``tmp`` is scratch."""
+    u = matTvec(R, t)[:, :, None, :]
     s = np.multiply(u[0], n1[0])
     for j in (1, 2):
         s += np.multiply(u[j], n1[j], out=tmp)
     s += d1
-    return Rn, official_warp_scale(s, d1, offset_eps)
+    return official_warp_scale(s, d1, offset_eps)
+
+
+def _warped_normal(R, n1, i, out, tmp):
+    """Component i of R_k n1_j for hypotheses R (3, 3, K, N) and normals n1 (3, M, N), into out (K, M, N)."""
+    np.multiply(R[i, 0, :, None], n1[0], out=out)
+    for j in (1, 2):
+        out += np.multiply(R[i, j, :, None], n1[j], out=tmp)
+    return out
+
+
+def warp_terms(R, t, n1, d1, offset_eps: float = 0.0):
+    """For hypotheses R (3, 3, K, N), t (3, K, N) and view-1 planes n1 (3, M, N), d1 (M, N): the warped
+    normals R_k n1_j (3, K, M, N) and signed warped offsets d1 + (R_k n1_j) . t_k (K, M, N)."""
+    shape = (R.shape[2],) + n1.shape[1:]
+    tmp = np.empty(shape)  # products go through one scratch array: large temporaries cost page faults
+    Rn = np.empty((3,) + shape)
+    for i in range(3):
+        _warped_normal(R, n1, i, Rn[i], tmp)
+    return Rn, _signed_offsets(R, t, n1, d1, offset_eps, tmp)
 
 
 def costs(R, t, n1, d1, n2, d2, offset_eps: float = 0.0):
     """Rotation and translation costs (K, M, N) of hypotheses R (3, 3, K, N), t (3, K, N) against
-    correspondences n1, n2 (3, M, N), d1, d2 (M, N); paper Eq. (16), see ``planegeom.plane_costs``."""
-    Rn, s = warp_terms(R, t, n1, d1, offset_eps)
-    # |s n' - d2 n2|^2 = (s - d2)^2 + s d2 |n' - n2|^2 for unit n', n2, a sum of non-negative terms where
-    # s d2 >= 0. Where the warped offset is negative (the plane seen from the other side) it cancels, so
-    # those entries are computed directly from the foot points.
-    behind = s < 0
-    direct = None
-    if np.any(behind):
-        sb = s[behind]
-        d2b = np.broadcast_to(d2, s.shape)[behind]
-        direct = sum((sb * Rn[i][behind] - d2b * np.broadcast_to(n2[i], s.shape)[behind]) ** 2 for i in range(3))
+    correspondences n1, n2 (3, M, N), d1, d2 (M, N); paper Eq. (16), see ``planegeom.plane_costs``.
+
+    One warped-normal component at a time, to keep memory traffic down. The translation cost comes
+    from the foot points directly: shorter formulas such as (s - d2)^2 + s d2 |n' - n2|^2 cancel for
+    planes seen from behind (s < 0).
+    """
+    shape = (R.shape[2],) + n1.shape[1:]
+    tmp = np.empty(shape)
+    x = np.empty(shape)
+    s = _signed_offsets(R, t, n1, d1, offset_eps, tmp)
+    cost_r = np.zeros(shape)
+    cost_t = np.zeros(shape)
     for i in range(3):
-        Rn[i] -= n2[i]
-        Rn[i] *= Rn[i]
-    cost_r2 = Rn[0]
-    cost_r2 += Rn[1]
-    cost_r2 += Rn[2]
-    cost_t = np.subtract(s, d2, out=Rn[1])
-    cost_t *= cost_t
-    s *= d2
-    s *= cost_r2
-    cost_t += s
-    if direct is not None:
-        cost_t[behind] = direct
-    np.maximum(cost_t, 0.0, out=cost_t)
-    np.sqrt(cost_t, out=cost_t)
-    return np.sqrt(cost_r2, out=cost_r2), cost_t
+        _warped_normal(R, n1, i, x, tmp)
+        np.multiply(s, x, out=tmp)
+        tmp -= d2 * n2[i]
+        tmp *= tmp
+        cost_t += tmp
+        x -= n2[i]
+        x *= x
+        cost_r += x
+    return np.sqrt(cost_r, out=cost_r), np.sqrt(cost_t, out=cost_t)
 
 
 def residuals(R, t, n1, d1, n2, d2):

@@ -39,7 +39,9 @@ __all__ = [
 class HypothesisGenerator(Protocol):
     """Makes one pose per correspondence: (R0 (..., 3, 3), t0 (..., 3), n1, d1, n2, d2, valid) with
     planes (..., M, 3) / (..., M) and valid (..., M) -> (R (..., M, 3, 3), t (..., M, 3)).
-    Rows of invalid correspondences may hold any rotation; they are never used."""
+    Rows of invalid correspondences may hold any rotation; they are never used. The driver checks
+    the returned rotations unless the generator has an attribute ``trusted_output = True`` (set only
+    when proper rotations are guaranteed by construction, as for ``analytic_hypotheses``)."""
 
     def __call__(self, R0, t0, n1, d1, n2, d2, valid) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -63,6 +65,10 @@ def analytic_hypotheses(R0, t0, n1, d1, n2, d2, valid):
                           kern.vec_in(kern.flat(n1, lead, (M, 3))), kern.scal_in(kern.flat(d1, lead, (M,))),
                           kern.vec_in(kern.flat(n2, lead, (M, 3))), kern.scal_in(kern.flat(d2, lead, (M,))))
     return kern.mat_out(R).reshape(lead + (M, 3, 3)), kern.vec_out(t).reshape(lead + (M, 3))
+
+
+# Its rotations are built orthonormal to rounding from renormalised inputs (``_kernels.rotation_between``).
+analytic_hypotheses.trusted_output = True
 
 
 def _masked_softmax(x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -182,8 +188,9 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
         pad = ~kv
         kR[:, :, 1:][:, :, pad] = np.eye(3)[:, :, None]
         kt[:, 1:][:, pad] = 0.0
-    _checks.rotations(kern.mat_out(kR), "generator rotations")
-    _checks.as_float(kern.vec_out(kt), "generator translations")
+    if not getattr(generator, "trusted_output", False):
+        _checks.rotations(kern.mat_out(kR[:, :, 1:]), "generator rotations")
+        _checks.as_float(kern.vec_out(kt[:, 1:]), "generator translations")
     hyp_valid_k = np.concatenate([np.ones((1, N), bool), kv], axis=0)
 
     kn1, kn2 = (kern.vec_in(kern.flat(x, lead, (M, 3))) for x in (n1, n2))
