@@ -7,12 +7,17 @@ import sys
 
 import planegeom
 
+from .demo import DemoConfig
+
 
 def _demo(args) -> int:
-    from .demo import DemoConfig, format_demo, run_demo
+    from dataclasses import replace
 
-    config = DemoConfig(pairs=args.pairs, planes=args.planes, outlier_ratio=args.outliers,
-                        normal_noise_deg=args.normal_noise, offset_noise_m=args.offset_noise, seed=args.seed)
+    from .demo import format_demo, run_demo
+
+    problems = replace(DemoConfig().problems, num_planes=args.planes, outlier_ratio=args.outliers,
+                       normal_noise_deg=args.normal_noise, offset_noise_m=args.offset_noise)
+    config = DemoConfig(pairs=args.pairs, seed=args.seed, problems=problems)
     summaries, ms = run_demo(config)
     print(format_demo(config, summaries, ms))
     return 0
@@ -37,12 +42,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     demo = sub.add_parser("demo", help="run the core's methods side by side on random plane sets and print the table")
-    demo.add_argument("--pairs", type=_positive_int, default=2000)
-    demo.add_argument("--planes", type=_positive_int, default=8, help="correspondences per pair")
-    demo.add_argument("--outliers", type=float, default=0.4, help="share of wrong correspondences, 0..1")
-    demo.add_argument("--normal-noise", type=float, default=3.0, help="plane normal noise, degrees")
-    demo.add_argument("--offset-noise", type=float, default=0.05, help="plane offset noise, metres")
-    demo.add_argument("--seed", type=int, default=0)
+    d = DemoConfig()
+    demo.add_argument("--pairs", type=_positive_int, default=d.pairs)
+    demo.add_argument("--planes", type=_positive_int, default=d.problems.num_planes, help="correspondences per pair")
+    demo.add_argument("--outliers", type=float, default=d.problems.outlier_ratio,
+                      help="share of wrong correspondences, 0..1")
+    demo.add_argument("--normal-noise", type=float, default=d.problems.normal_noise_deg, help="plane normal noise, degrees")
+    demo.add_argument("--offset-noise", type=float, default=d.problems.offset_noise_m, help="plane offset noise, metres")
+    demo.add_argument("--seed", type=int, default=d.seed)
     demo.set_defaults(func=_demo)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")

@@ -17,18 +17,19 @@ import planegeom as pg
 __all__ = ["DemoConfig", "run_demo", "METHODS"]
 
 
+#: The demo's problems: 8 correspondences per pair, 40 % of them wrong, 3 deg / 5 cm plane noise and an
+#: initial pose off by |N(0, 15 deg)| and N(0, 0.6 m) per axis.
+DEMO_PROBLEMS = pg.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=3.0, offset_noise_m=0.05,
+                                     init_rot_noise_deg=15.0, init_trans_noise_m=0.6)
+
+
 @dataclass(frozen=True)
 class DemoConfig:
-    """What ``planegeom demo`` runs: ``pairs`` problems of ``planes`` correspondences each."""
+    """What ``planegeom demo`` runs: ``pairs`` problems drawn with ``problems`` from ``seed``."""
 
     pairs: int = 2000
-    planes: int = 8
-    outlier_ratio: float = 0.4
-    normal_noise_deg: float = 3.0
-    offset_noise_m: float = 0.05
-    init_rot_noise_deg: float = 15.0
-    init_trans_noise_m: float = 0.6
     seed: int = 0
+    problems: pg.RandomPairsConfig = DEMO_PROBLEMS
 
 
 def _initial(P):
@@ -68,15 +69,7 @@ METHODS = {
 
 def run_demo(config: DemoConfig = DemoConfig()):
     """Run every method of ``METHODS`` on the same problems; returns (summaries, ms per pair) by method name."""
-    P = pg.random_pairs(
-        config.pairs,
-        pg.RandomPairsConfig(
-            num_planes=config.planes, outlier_ratio=config.outlier_ratio, normal_noise_deg=config.normal_noise_deg,
-            offset_noise_m=config.offset_noise_m, init_rot_noise_deg=config.init_rot_noise_deg,
-            init_trans_noise_m=config.init_trans_noise_m,
-        ),
-        seed=config.seed,
-    )
+    P = pg.random_pairs(config.pairs, config.problems, seed=config.seed)
     summaries, ms_per_pair = {}, {}
     for name, method in METHODS.items():
         start = time.perf_counter()
@@ -88,8 +81,9 @@ def run_demo(config: DemoConfig = DemoConfig()):
 
 
 def format_demo(config: DemoConfig, summaries, ms_per_pair) -> str:
-    title = (f"planegeom {pg.__version__} core demo: {config.pairs} random pairs, {config.planes} correspondences each, "
-             f"{100 * config.outlier_ratio:.0f}% wrong, plane noise {config.normal_noise_deg:g} deg / "
-             f"{config.offset_noise_m:g} m, seed {config.seed}")
+    p = config.problems
+    title = (f"planegeom {pg.__version__} core demo: {config.pairs} random pairs, {p.num_planes} correspondences each, "
+             f"{100 * p.outlier_ratio:.0f}% wrong, plane noise {p.normal_noise_deg:g} deg / {p.offset_noise_m:g} m, "
+             f"initial pose noise {p.init_rot_noise_deg:g} deg / {p.init_trans_noise_m:g} m, seed {config.seed}")
     times = {name: f"{ms:.4f}" for name, ms in ms_per_pair.items()}
     return pg.format_pose_table(summaries, title=title, extra_columns={"ms/pair": times})

@@ -30,7 +30,7 @@ def test_demo_prints_every_method(capsys):
 
 
 def test_demo_refiners_beat_the_initial_pose():
-    summaries, _ = run_demo(DemoConfig(pairs=300, planes=8, seed=1))
+    summaries, _ = run_demo(DemoConfig(pairs=300, seed=1))
     for name in ("ransac-3pl", "ransac-2pl", "oneplane-maxscore", "oneplane-soft", "oneplane-mincost"):
         assert summaries[name].rot_median_deg < summaries["initial"].rot_median_deg, name
 
