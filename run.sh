@@ -12,11 +12,14 @@ VENV=.venv
 
 die() { echo "run.sh: error: $*" >&2; exit 1; }
 
+have_libusb() {
+    # grep without -q reads all of ldconfig's output, so ldconfig never dies of SIGPIPE under pipefail.
+    ldconfig -p 2>/dev/null | grep -F 'libusb-1.0.so.0' >/dev/null
+}
+
 ensure_libusb() {
     # Open3D's wheel links against libusb-1.0 (Debian package libusb-1.0-0).
-    if ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
-        return
-    fi
+    have_libusb && return
     echo "run.sh: installing the system library libusb-1.0-0 (needed by Open3D)"
     command -v apt-get >/dev/null 2>&1 \
         || die "libusb-1.0-0 is missing and apt-get is not available; install libusb-1.0 with your system's package manager"
@@ -30,17 +33,16 @@ ensure_libusb() {
     $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 \
         || { $sudo apt-get update -qq >/dev/null 2>&1 && $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1; } \
         || die "could not install libusb-1.0-0 with apt-get; install it by hand: apt-get install libusb-1.0-0"
-    ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0' \
-        || die "libusb-1.0-0 was installed but libusb-1.0.so.0 is still not found by the dynamic linker"
+    have_libusb || die "libusb-1.0-0 was installed but libusb-1.0.so.0 is still not found by the dynamic linker"
 }
 
 pip_install() {
     # pip, without the noise of local index locations that do not exist on this machine.
-    set +o pipefail
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check "$@" 2>&1 \
-        | grep -v "is ignored: it is neither a file nor a directory"
-    local status=${PIPESTATUS[0]}
-    set -o pipefail
+    local log status=0
+    log=$(mktemp)
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check "$@" >"$log" 2>&1 || status=$?
+    grep -v "is ignored: it is neither a file nor a directory" "$log" >&2 || true
+    rm -f "$log"
     [ "$status" = 0 ] || die "pip install $* failed (exit $status)"
 }
 
