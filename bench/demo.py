@@ -10,8 +10,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import numpy as np
-
 import planegeom as pg
 
 __all__ = ["DemoConfig", "run_demo", "METHODS"]
