@@ -1,6 +1,6 @@
 """Micro-benchmark of the core: pairs per second on batches of random pairs, on one core.
 
-Stages, each timed over ``repeats`` runs on the same batch (median and best reported; ``pairs`` problems of
+Stages, each timed over ``repeats`` rounds on the same batch (median and best reported; ``pairs`` problems of
 ``planes`` correspondences, 40 % of them wrong, 3 deg / 5 cm plane noise):
 
 * the public functions one by one: ``warp_planes``, ``one_plane_hypothesis`` (M per pair),
@@ -48,15 +48,21 @@ def _malloc_settings() -> str:
     return ", ".join(found) if found else "glibc defaults"
 
 
-def _times(fn, repeats: int) -> tuple[float, float]:
-    """(median, best) wall time of ``fn`` over ``repeats`` runs after one warm-up run."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+def _times(stages: dict, repeats: int) -> dict:
+    """(median, best) wall time of each stage over ``repeats`` rounds after one warm-up round.
+
+    Rounds visit every stage in turn, so a slow phase of a shared machine hits all stages alike
+    instead of whichever stage happened to run then.
+    """
+    for fn in stages.values():
         fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), float(np.min(times))
+    times = {name: [] for name in stages}
+    for _ in range(repeats):
+        for name, fn in stages.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: (float(np.median(t)), float(np.min(t))) for name, t in times.items()}
 
 
 def run_core_throughput(pairs: int = 10_000, planes: int = 8, repeats: int = 7, seed: int = 0) -> dict:
@@ -111,8 +117,7 @@ def run_core_throughput(pairs: int = 10_000, planes: int = 8, repeats: int = 7, 
     stages["relpose_closed_form"] = lambda: pg.relpose_closed_form(n1, d1, n2, d2, R0=R0, t0=t0)
 
     results = {}
-    for name, fn in stages.items():
-        median, best = _times(fn, repeats)
+    for name, (median, best) in _times(stages, repeats).items():
         results[name] = {"seconds": median, "pairs_per_s": pairs / median, "best_seconds": best,
                          "best_pairs_per_s": pairs / best}
     return {
@@ -128,7 +133,7 @@ def format_report(report: dict) -> str:
     stages = report["stages"]
     width = max(len(k) for k in stages)
     lines = [f"planegeom core throughput: {report['pairs']} pairs x {report['planes']} correspondences, "
-             f"median of {report['repeats']} runs, {report['machine']['cores']}, allocator: {report['machine']['malloc']}",
+             f"median of {report['repeats']} interleaved rounds, {report['machine']['cores']}, allocator: {report['machine']['malloc']}",
              f"{'stage'.ljust(width)} | {'ms/batch':>9} | {'pairs/s':>11} | {'best pairs/s':>12}", "-" * (width + 41)]
     for name, r in stages.items():
         lines.append(f"{name.ljust(width)} | {1e3 * r['seconds']:9.2f} | {r['pairs_per_s']:11,.0f} | "
