@@ -76,6 +76,9 @@ def matTvec(R, v):
 
 # --- rotations ---------------------------------------------------------------------------------
 
+#: ([v]x X)[i, j] = sum over (sign, p, k) of sign * v[p] * X[k, j], row by row.
+_SKEW_TERMS = (((-1, 2, 1), (1, 1, 2)), ((1, 2, 0), (-1, 0, 2)), ((-1, 1, 0), (1, 0, 1)))
+
 
 def rotation_between(a, b, then=None):
     """The smallest rotation taking unit a onto unit b, times ``then`` (3, 3, *S) when given.
@@ -93,11 +96,11 @@ def rotation_between(a, b, then=None):
     v = cross(a, b)
     s = np.sqrt(dot(v, v))
     c = dot(a, b)
-    r = np.hypot(s, c)
-    v /= np.where(s > 0, r, np.inf)  # v now has norm s / r, the rescaled sine
+    r = np.hypot(s, c)  # 1 up to rounding; dividing by it makes c^2 + s^2 = 1 and |v| = s exactly enough
+    v /= r
     c /= r
     s /= r
-    # q, computed in place: 1 / (1 + c) where c > 0, else (1 - c) / s^2 (s = 0 only at c = +-1: q unused).
+    # q = 1 / (1 + c) where c > 0, else (1 - c) / s^2; left 0 where s = 0 and c = -1 (handled below).
     pos = c > 0
     q = np.where(pos, 1.0 + c, s * s)
     q = np.divide(np.where(pos, 1.0, 1.0 - c), q, out=q, where=q > 0)
@@ -114,20 +117,10 @@ def rotation_between(a, b, then=None):
         w += np.multiply(v[1], col[1], out=tmp)
         w += np.multiply(v[2], col[2], out=tmp)
         w *= q  # q (v^T then)_j
-        # row 0: c col0 - v2 col1 + v1 col2; row 1: c col1 + v2 col0 - v0 col2; row 2: c col2 - v1 col0 + v0 col1
-        for i, (p1, q1, p2, q2) in enumerate(((2, 1, 1, 2), (2, 0, 0, 2), (1, 0, 0, 1))):
-            o = out[i, j]
-            np.multiply(c, col[i], out=o)
-            term = np.multiply(v[p1], col[q1], out=tmp)
-            if i == 1:
-                o += term
-            else:
-                o -= term
-            term = np.multiply(v[p2], col[q2], out=tmp)
-            if i == 1:
-                o -= term
-            else:
-                o += term
+        for i, terms in enumerate(_SKEW_TERMS):
+            o = np.multiply(c, col[i], out=out[i, j])
+            for sign, p, k in terms:
+                (np.add if sign > 0 else np.subtract)(o, np.multiply(v[p], col[k], out=tmp), out=o)
             o += np.multiply(v[i], w, out=tmp)
     near_opposite = (c <= 0) & (s < 1e-6)
     if np.any(near_opposite):
@@ -280,6 +273,6 @@ def residuals(R, t, n1, d1, n2, d2):
     """Angle (degrees) between R_k n1_j and n2_j, and |d1 + (R_k n1_j) . t_k - d2_j| (metres), (K, M, N)."""
     Rn, s = warp_terms(R, t, n1, d1)
     cos = dot(Rn, n2)
-    sin = np.sqrt(np.maximum(sum(c * c for c in cross(Rn, n2)), 0.0))
+    sin = np.sqrt(sum(c * c for c in cross(Rn, n2)))
     s -= d2
     return np.degrees(np.arctan2(sin, cos)), np.abs(s, out=s)
