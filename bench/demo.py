@@ -1,18 +1,19 @@
-"""The core on random plane sets: every analytic method of the core side by side, printed as the paper's table.
+"""Every registered refiner side by side on random plane sets, printed as the paper's table.
 
 Problems come from ``planegeom.random_pairs`` (random planes, Gaussian plane noise, a share of wrong
-correspondences, a perturbed initial pose). Each method runs batched over all pairs; the time
-column is the batch wall time divided by the number of pairs.
+correspondences, a perturbed initial pose). Each refiner runs ``refine_batch`` over all pairs; the
+time column is the batch wall time divided by the number of pairs.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
+
+import numpy as np
 
 import planegeom as pg
 
-__all__ = ["DemoConfig", "run_demo", "METHODS"]
+__all__ = ["DemoConfig", "DEMO_PROBLEMS", "run_demo", "format_demo"]
 
 
 #: The demo's problems: 8 correspondences per pair, 40 % of them wrong, 3 deg / 5 cm plane noise and an
@@ -30,51 +31,22 @@ class DemoConfig:
     problems: pg.RandomPairsConfig = DEMO_PROBLEMS
 
 
-def _initial(P):
-    return P.R0, P.t0
+def run_demo(config: DemoConfig = DemoConfig(), methods=None):
+    """Run every registered refiner (or ``methods``) on the same problems.
 
-
-def _closed_form(P):
-    fit = pg.relpose_closed_form(P.n1, P.d1, P.n2, P.d2, R0=P.R0, t0=P.t0)
-    return fit.R, fit.t
-
-
-def _ransac(sample_size):
-    def run(P):
-        res = pg.ransac_planes(P.R0, P.t0, P.n1, P.d1, P.n2, P.d2, options=pg.RansacOptions(sample_size=sample_size))
-        return res.R, res.t
-    return run
-
-
-def _oneplane(fusion):
-    def run(P):
-        res = pg.oneplane_ransac(P.R0, P.t0, P.n1, P.d1, P.n2, P.d2, options=pg.OnePlaneOptions(fusion=fusion))
-        return res.R, res.t
-    return run
-
-
-METHODS = {
-    "initial": _initial,
-    "closed-form": _closed_form,
-    "ransac-3pl": _ransac(3),
-    "ransac-2pl": _ransac(2),
-    "oneplane-avg": _oneplane("avg"),
-    "oneplane-mincost": _oneplane("min-cost"),
-    "oneplane-maxscore": _oneplane("max-score"),
-    "oneplane-soft": _oneplane("soft"),
-}
-
-
-def run_demo(config: DemoConfig = DemoConfig()):
-    """Run every method of ``METHODS`` on the same problems; returns (summaries, ms per pair) by method name."""
+    Returns (summaries, ms per pair) keyed by refiner name; the time is each refiner's batch time
+    divided by the number of pairs.
+    """
     P = pg.random_pairs(config.pairs, config.problems, seed=config.seed)
+    problems = P.problems()
     summaries, ms_per_pair = {}, {}
-    for name, method in METHODS.items():
-        start = time.perf_counter()
-        R, t = method(P)
-        elapsed = time.perf_counter() - start
+    names = methods or sorted(pg.refiners.names(), key=lambda n: (n != "initial", n))  # the baseline first
+    for name in names:
+        results = pg.refiners.get(name).refine_batch(problems)
+        R = np.stack([r.pose.R for r in results])
+        t = np.stack([r.pose.t for r in results])
         summaries[name] = pg.pose_summary(pg.rotation_error_deg(R, P.R_gt), pg.translation_error_m(t, P.t_gt))
-        ms_per_pair[name] = 1e3 * elapsed / config.pairs
+        ms_per_pair[name] = 1e3 * float(np.mean([r.wall_time_s for r in results]))
     return summaries, ms_per_pair
 
 

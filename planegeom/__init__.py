@@ -44,6 +44,7 @@ from .oneplane import (
 )
 from .planes import DEFAULT_RANK_TOL, PlaneSet, canonical_planes, normal_rank, warp_planes
 from .pose import Pose
+from .problem import MP3D_K, PairProblem, RefineResult, pad_problems
 from .random_pairs import RandomPairs, RandomPairsConfig, random_pairs
 from .ransac import RansacOptions, RansacResult, ransac_planes
 from .rotations import (
@@ -54,6 +55,7 @@ from .rotations import (
     rotation_between,
     rotation_mean,
 )
+from . import refiners
 from .solvers import (
     PlanePoseFit,
     RotationFit,
@@ -67,6 +69,11 @@ from .solvers import (
 
 __all__ = [
     "__version__",
+    "refiners",
+    "MP3D_K",
+    "PairProblem",
+    "RefineResult",
+    "pad_problems",
     "analytic_hypotheses",
     "assignment_pairs",
     "canonical_planes",

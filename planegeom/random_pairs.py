@@ -22,6 +22,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from . import _checks
+from .planes import PlaneSet
+from .pose import Pose
+from .problem import PairProblem
 
 __all__ = ["RandomPairsConfig", "RandomPairs", "random_pairs"]
 
@@ -76,6 +79,13 @@ class RandomPairs:
 
     def __len__(self) -> int:
         return self.t_gt.shape[0]
+
+    def problems(self) -> list[PairProblem]:
+        """The pairs as ``PairProblem``s (match i pairs plane i of view 1 with plane i of view 2)."""
+        M = self.n1.shape[1]
+        matches = np.stack([np.arange(M), np.arange(M)], axis=1)
+        return [PairProblem(PlaneSet(self.n1[b], self.d1[b]), PlaneSet(self.n2[b], self.d2[b]), matches,
+                            Pose(self.R0[b], self.t0[b])) for b in range(len(self))]
 
 
 def _unit(rng, shape) -> np.ndarray:

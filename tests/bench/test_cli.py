@@ -6,7 +6,7 @@ import pytest
 
 import planegeom
 from bench import cli
-from bench.demo import METHODS, DemoConfig, format_demo, run_demo
+from bench.demo import DemoConfig, format_demo, run_demo
 
 
 def test_version(capsys):
@@ -24,7 +24,7 @@ def test_no_command_prints_help(capsys):
 def test_demo_prints_every_method(capsys):
     assert cli.main(["demo", "--pairs", "60", "--planes", "6", "--seed", "3"]) == 0
     out = capsys.readouterr().out
-    for name in METHODS:
+    for name in planegeom.refiners.names():
         assert name in out
     assert "Translation" in out and "Rotation" in out and "ms/pair" in out
 

@@ -1,0 +1,113 @@
+"""The refiner registry: every pose method behind one interface, found by name.
+
+``get(name, **options)`` returns a refiner with ``refine(problem)`` and ``refine_batch(problems)``;
+``names()`` lists what is available. The core's own refiners register here on import; refiners that
+live outside the core (``learned``, ``baselines``) register through the ``planegeom.refiners``
+entry-point group of their distribution and are imported only when asked for by name.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields
+from importlib import metadata
+
+from ..problem import PairProblem, RefineResult
+
+__all__ = ["Refiner", "NoOptions", "register", "get", "names", "ENTRY_POINT_GROUP"]
+
+ENTRY_POINT_GROUP = "planegeom.refiners"
+
+_REGISTRY: dict[str, type] = {}
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """For refiners without options."""
+
+
+class Refiner:
+    """Base class of every refiner.
+
+    Subclasses set ``name`` and ``Options`` (a frozen dataclass with defaults) and implement
+    ``_solve(problems) -> list[RefineResult]``; ``refine_batch`` validates the problems, times the
+    batch and fills ``wall_time_s`` with each problem's share.
+    """
+
+    name: str = ""
+    Options: type = NoOptions
+
+    def __init__(self, options=None):
+        if options is None:
+            options = self.Options()
+        if not isinstance(options, self.Options):
+            raise ValueError(f"options: expected {self.Options.__name__} for refiner {self.name!r}, got {type(options).__name__}")
+        self.options = options
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.options!r})"
+
+    def refine(self, problem: PairProblem) -> RefineResult:
+        """Refine one problem (a thin wrapper of ``refine_batch``)."""
+        return self.refine_batch([problem])[0]
+
+    def refine_batch(self, problems) -> list[RefineResult]:
+        """Refine many problems at once, the fast path; returns one result per problem, in order."""
+        problems = list(problems)
+        for i, p in enumerate(problems):
+            if not isinstance(p, PairProblem):
+                raise ValueError(f"problems: item {i} is a {type(p).__name__}, not a PairProblem")
+        if not problems:
+            return []
+        start = time.perf_counter()
+        results = self._solve(problems)
+        share = (time.perf_counter() - start) / len(problems)
+        if len(results) != len(problems):
+            raise RuntimeError(f"refiner {self.name!r} returned {len(results)} results for {len(problems)} problems")
+        return [RefineResult(r.pose, r.hypotheses, r.scores, r.inliers, r.iterations, r.status, share) for r in results]
+
+    def _solve(self, problems: list[PairProblem]) -> list[RefineResult]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def register(cls: type) -> type:
+    """Class decorator: make a ``Refiner`` subclass available by its ``name``."""
+    if not (isinstance(cls, type) and issubclass(cls, Refiner)) or not cls.name:
+        raise ValueError(f"register: expected a Refiner subclass with a name, got {cls!r}")
+    if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
+        raise ValueError(f"register: a refiner named {cls.name!r} is already registered")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def _entry_points():
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def names() -> list[str]:
+    """Names of the registered refiners and of those offered through entry points, sorted."""
+    return sorted(set(_REGISTRY) | set(_entry_points()))
+
+
+def get(name: str, **options) -> Refiner:
+    """The refiner ``name`` built with ``options`` (its Options fields; unknown names are an error)."""
+    if name not in _REGISTRY:
+        ep = _entry_points().get(name)
+        if ep is None:
+            raise ValueError(f"name: no refiner called {name!r}; available: {', '.join(names())}")
+        cls = ep.load()
+        if not (isinstance(cls, type) and issubclass(cls, Refiner)):
+            raise ValueError(f"name: the entry point {name!r} ({ep.value}) is not a Refiner subclass")
+        if cls.name != name:
+            raise ValueError(f"name: the entry point {name!r} loads the refiner {cls.name!r}")
+        _REGISTRY.setdefault(name, cls)
+    cls = _REGISTRY[name]
+    known = {f.name for f in fields(cls.Options)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"options: refiner {name!r} has no option {', '.join(map(repr, unknown))}; "
+                         f"its options are {sorted(known) or 'none'}")
+    return cls(cls.Options(**options))
+
+
+from . import analytic  # noqa: E402,F401  (registers the core's refiners)

@@ -1,0 +1,144 @@
+"""The core's analytic refiners: the initial pose, the closed form, multi-plane RANSAC, one-plane RANSAC.
+
+Each runs all problems of a batch in one vectorised call (padding to the largest number of matches).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import _checks
+from ..oneplane import OnePlaneOptions, SoftInlierScorer, oneplane_ransac
+from ..planes import DEFAULT_RANK_TOL
+from ..pose import Pose
+from ..problem import RefineResult, pad_problems
+from ..ransac import RansacOptions, ransac_planes
+from ..solvers.closed_form import relpose_closed_form
+from . import Refiner, register
+
+__all__ = ["InitialRefiner", "ClosedFormRefiner", "Ransac3plRefiner", "Ransac2plRefiner", "OnePlaneRefiner"]
+
+
+@register
+class InitialRefiner(Refiner):
+    """The initial pose, unchanged: the baseline every refiner must beat."""
+
+    name = "initial"
+
+    def _solve(self, problems):
+        return [RefineResult(p.initial, status="ok") for p in problems]
+
+
+@dataclass(frozen=True)
+class ClosedFormOptions:
+    """rank_tol: normal-rank threshold below which directions keep the initial pose."""
+
+    rank_tol: float = DEFAULT_RANK_TOL
+
+    def __post_init__(self):
+        _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
+
+
+@register
+class ClosedFormRefiner(Refiner):
+    """Kabsch on all matched normals and least squares on their offsets, anchored at the initial pose
+    along unobservable directions (``relpose_closed_form``). Not robust to wrong matches."""
+
+    name = "closed-form"
+    Options = ClosedFormOptions
+
+    def _solve(self, problems):
+        R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
+        fit = relpose_closed_form(n1, d1, n2, d2, valid=valid, R0=R0, t0=t0, rank_tol=self.options.rank_tol)
+        out = []
+        for b, p in enumerate(problems):
+            status = "no-matches" if p.num_matches == 0 else ("degenerate" if fit.degenerate[b] else "ok")
+            out.append(RefineResult(Pose(fit.R[b], fit.t[b]), status=status))
+        return out
+
+
+@dataclass(frozen=True)
+class Ransac2plOptions(RansacOptions):
+    """``RansacOptions`` with minimal sets of two correspondences."""
+
+    sample_size: int = 2
+
+
+class _RansacRefiner(Refiner):
+    Options = RansacOptions
+
+    def __init__(self, options=None):
+        super().__init__(options)
+        expected = self.Options().sample_size
+        if self.options.sample_size != expected:
+            raise ValueError(f"sample_size: fixed at {expected} for the refiner {self.name!r}")
+
+    def _solve(self, problems):
+        R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
+        res = ransac_planes(R0, t0, n1, d1, n2, d2, valid, options=self.options)
+        out = []
+        for b, p in enumerate(problems):
+            m = p.num_matches
+            status = "no-matches" if m == 0 else ("no-samples" if res.num_samples[b] == 0 else "ok")
+            out.append(RefineResult(Pose(res.R[b], res.t[b]), inliers=res.inliers[b, :m].copy(), status=status))
+        return out
+
+
+@register
+class Ransac3plRefiner(_RansacRefiner):
+    """Multi-plane RANSAC over minimal sets of three correspondences (``ransac_planes``)."""
+
+    name = "ransac-3pl"
+
+
+@register
+class Ransac2plRefiner(_RansacRefiner):
+    """Multi-plane RANSAC over pairs of correspondences, the initial pose fixing the free direction."""
+
+    name = "ransac-2pl"
+    Options = Ransac2plOptions
+
+
+@dataclass(frozen=True)
+class OnePlaneRefinerOptions:
+    """Scorer widths of the analytic one-plane refiners (see ``SoftInlierScorer``): rot_scale in
+    unit-normal distance, trans_scale in metres, temperature of the score softmax. The defaults are not
+    yet tuned on training presets."""
+
+    rot_scale: float = 0.1
+    trans_scale: float = 0.25
+    temperature: float = 1.0
+
+    def __post_init__(self):
+        SoftInlierScorer(self.rot_scale, self.trans_scale, self.temperature)  # validates
+
+
+class OnePlaneRefiner(Refiner):
+    """One-plane RANSAC with analytic hypotheses (``oneplane_ransac``) and a fixed fusion rule."""
+
+    Options = OnePlaneRefinerOptions
+    fusion = "soft"
+
+    def _solve(self, problems):
+        R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
+        o = self.options
+        res = oneplane_ransac(R0, t0, n1, d1, n2, d2, valid, options=OnePlaneOptions(
+            fusion=self.fusion, scorer=SoftInlierScorer(o.rot_scale, o.trans_scale, o.temperature)))
+        out = []
+        for b, p in enumerate(problems):
+            k = 1 + p.num_matches
+            hyps = Pose(np.array(res.hyp_R[b, :k]), np.array(res.hyp_t[b, :k]))
+            scores = (np.array(res.score_r[b, :k]), np.array(res.score_t[b, :k]))
+            status = "no-matches" if p.num_matches == 0 else "ok"
+            out.append(RefineResult(Pose(res.R[b], res.t[b]), hyps, scores, status=status))
+        return out
+
+
+for _fusion, _suffix in (("avg", "avg"), ("min-cost", "mincost"), ("max-score", "maxscore"), ("soft", "soft")):
+    register(type(f"OnePlane{_suffix.capitalize()}Refiner", (OnePlaneRefiner,), {
+        "name": f"oneplane-{_suffix}", "fusion": _fusion,
+        "__doc__": f"One-plane RANSAC, analytic hypotheses, {_fusion} fusion (paper Sec. 4.2).",
+        "__module__": __name__,
+    }))
