@@ -40,6 +40,17 @@ class Pose:
 
     # construction -----------------------------------------------------------------------------
     @classmethod
+    def _unchecked(cls, R: np.ndarray, t: np.ndarray) -> "Pose":
+        """A Pose from float64 arrays the caller guarantees valid (outputs of the core's own solvers)."""
+        self = object.__new__(cls)
+        R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
+        R.flags.writeable = False
+        t.flags.writeable = False
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "t", t)
+        return self
+
+    @classmethod
     def identity(cls, shape: tuple[int, ...] = ()) -> "Pose":
         """Identity transforms of batch shape ``shape``."""
         return cls(np.broadcast_to(np.eye(3), tuple(shape) + (3, 3)), np.zeros(tuple(shape) + (3,)))

@@ -8,6 +8,7 @@ entry-point group of their distribution and are imported only when asked for by 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, fields
 from importlib import metadata
@@ -64,7 +65,7 @@ class Refiner:
         share = (time.perf_counter() - start) / len(problems)
         if len(results) != len(problems):
             raise RuntimeError(f"refiner {self.name!r} returned {len(results)} results for {len(problems)} problems")
-        return [RefineResult(r.pose, r.hypotheses, r.scores, r.inliers, r.iterations, r.status, share) for r in results]
+        return [dataclasses.replace(r, wall_time_s=share) for r in results]
 
     def _solve(self, problems: list[PairProblem]) -> list[RefineResult]:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -55,7 +55,7 @@ class ClosedFormRefiner(Refiner):
         out = []
         for b, p in enumerate(problems):
             status = "no-matches" if p.num_matches == 0 else ("degenerate" if fit.degenerate[b] else "ok")
-            out.append(RefineResult(Pose(fit.R[b], fit.t[b]), status=status))
+            out.append(RefineResult(Pose._unchecked(fit.R[b], fit.t[b]), status=status))
         return out
 
 
@@ -82,7 +82,7 @@ class _RansacRefiner(Refiner):
         for b, p in enumerate(problems):
             m = p.num_matches
             status = "no-matches" if m == 0 else ("no-samples" if res.num_samples[b] == 0 else "ok")
-            out.append(RefineResult(Pose(res.R[b], res.t[b]), inliers=res.inliers[b, :m].copy(), status=status))
+            out.append(RefineResult(Pose._unchecked(res.R[b], res.t[b]), inliers=res.inliers[b, :m].copy(), status=status))
         return out
 
 
@@ -129,10 +129,10 @@ class OnePlaneRefiner(Refiner):
         out = []
         for b, p in enumerate(problems):
             k = 1 + p.num_matches
-            hyps = Pose(np.array(res.hyp_R[b, :k]), np.array(res.hyp_t[b, :k]))
+            hyps = Pose._unchecked(res.hyp_R[b, :k], res.hyp_t[b, :k])
             scores = (np.array(res.score_r[b, :k]), np.array(res.score_t[b, :k]))
             status = "no-matches" if p.num_matches == 0 else "ok"
-            out.append(RefineResult(Pose(res.R[b], res.t[b]), hyps, scores, status=status))
+            out.append(RefineResult(Pose._unchecked(res.R[b], res.t[b]), hyps, scores, status=status))
         return out
 
 
