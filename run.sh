@@ -74,8 +74,10 @@ PY
 }
 
 job=${1:-}
-[ -n "$job" ] || die "usage: ./run.sh main|test|setup [extra arguments]"
-shift
+case "$job" in
+    main|test|setup) shift ;;
+    *) die "usage: ./run.sh main|test|setup [extra arguments] (got '${job}')" ;;
+esac
 
 ensure_libusb
 ensure_venv
@@ -84,5 +86,4 @@ case "$job" in
     setup) ;;
     main) exec "$VENV/bin/planegeom" demo "$@" ;;
     test) exec "$VENV/bin/python" -m pytest "$@" ;;
-    *) die "unknown job '$job' (expected main, test or setup)" ;;
 esac
