@@ -24,6 +24,7 @@ from .adapters import (
 from .costs import plane_costs
 from .fusion import fuse_avg, fuse_max_score, fuse_min_cost, fuse_soft
 from .matching import assignment_pairs, geometric_affinity, geometric_distances, mutual_matches, sinkhorn
+from .nume_ref import NumeRefOptions, NumeRefResult, nume_ref
 from .metrics import (
     PoseSummary,
     format_pose_table,
@@ -92,6 +93,9 @@ __all__ = [
     "matrix_to_quat_wxyz",
     "mutual_matches",
     "normal_rank",
+    "nume_ref",
+    "NumeRefOptions",
+    "NumeRefResult",
     "one_plane_hypothesis",
     "oneplane_ransac",
     "OnePlaneOptions",

@@ -111,4 +111,4 @@ def get(name: str, **options) -> Refiner:
     return cls(cls.Options(**options))
 
 
-from . import analytic  # noqa: E402,F401  (registers the core's refiners)
+from . import analytic, numerical  # noqa: E402,F401  (register the core's refiners)

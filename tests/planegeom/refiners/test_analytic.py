@@ -1,4 +1,4 @@
-"""The core's analytic refiners through the registry: exact recovery, small M, degenerate normals."""
+"""The core's analytic and numerical refiners through the registry: exact recovery, small M, degenerate normals."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ import planegeom as pg
 from planegeom import refiners
 from tests.strategies import exact_correspondences, rng_of
 
-ALL = ["closed-form", "initial", "oneplane-avg", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft",
+ALL = ["closed-form", "initial", "nume-ref-2", "oneplane-avg", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft",
        "ransac-2pl", "ransac-3pl"]
 
 

@@ -9,7 +9,7 @@ import planegeom as pg
 from planegeom import refiners
 from planegeom.refiners import Refiner, register
 
-CORE = ["closed-form", "initial", "oneplane-avg", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft",
+CORE = ["closed-form", "initial", "nume-ref-2", "oneplane-avg", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft",
         "ransac-2pl", "ransac-3pl"]
 
 
