@@ -96,6 +96,15 @@ def rotations(x, name: str) -> np.ndarray:
     return out
 
 
+def hypotheses(R, t):
+    """K poses per problem: rotations R (..., K, 3, 3) and translations t (..., K, 3) with the same K."""
+    R = rotations(R, "R")
+    t = as_float(t, "t", trailing=(3,))
+    if R.ndim < 3 or t.ndim < 2 or R.shape[-3] != t.shape[-2]:
+        raise ValueError(f"R, t: expected (..., K, 3, 3) and (..., K, 3) with the same K, got {R.shape} and {t.shape}")
+    return R, t
+
+
 def mask(x, name: str, shape: tuple[int, ...]) -> np.ndarray:
     """Boolean array broadcastable to ``shape``, returned broadcast to it."""
     arr = np.asarray(x)
@@ -163,7 +172,7 @@ def finite_scalar(x, name: str, *, positive_only: bool = False, nonneg: bool = F
     return v
 
 
-_PLANE_FILL = {"normal": np.array([0.0, 0.0, 1.0]), "offset": 1.0}
+PLANE_FILL = {"normal": np.array([0.0, 0.0, 1.0]), "offset": 1.0}
 
 
 def correspondences(valid=None, **planes):
@@ -203,11 +212,11 @@ def correspondences(valid=None, **planes):
         if name.startswith("n"):
             arr = np.broadcast_to(arr, lead + (M, 3))
             if not v.all():
-                arr = np.where(v[..., None], arr, _PLANE_FILL["normal"])
+                arr = np.where(v[..., None], arr, PLANE_FILL["normal"])
             out[name] = unit_vectors(arr, name)
         else:
             arr = np.broadcast_to(arr, lead + (M,))
             if not v.all():
-                arr = np.where(v, arr, _PLANE_FILL["offset"])
+                arr = np.where(v, arr, PLANE_FILL["offset"])
             out[name] = positive(arr, name)
     return out, v

@@ -32,10 +32,7 @@ def plane_costs(R, t, n1, d1, n2, d2, valid=None, *, offset_eps: float = 0.0):
     Returns (cost_r, cost_t), each (..., K, M); padding columns are 0 (the official mask M[k, j]).
     For a single pose pass ``R[..., None, :, :]`` and ``t[..., None, :]``.
     """
-    R = _checks.rotations(R, "R")
-    t = _checks.as_float(t, "t", trailing=(3,))
-    if R.ndim < 3 or t.ndim < 2 or R.shape[-3] != t.shape[-2]:
-        raise ValueError(f"R, t: expected (..., K, 3, 3) and (..., K, 3) with the same K, got {R.shape} and {t.shape}")
+    R, t = _checks.hypotheses(R, t)
     planes, v = _checks.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
     n1, d1, n2, d2 = planes["n1"], planes["d1"], planes["n2"], planes["d2"]
     _checks.lead_shape(R=(R, 3), t=(t, 2), n1=(n1, 2))

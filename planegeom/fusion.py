@@ -21,9 +21,8 @@ __all__ = ["fuse_avg", "fuse_soft", "fuse_min_cost", "fuse_max_score"]
 
 
 def _check_hypotheses(R, t, valid):
-    R = _checks.rotations(R, "R")
-    t = _checks.as_float(t, "t", trailing=(3,))
-    if R.ndim < 3 or t.ndim < 2 or R.shape[:-2] != t.shape[:-1]:
+    R, t = _checks.hypotheses(R, t)
+    if R.shape[:-2] != t.shape[:-1]:
         raise ValueError(f"R, t: expected (..., K, 3, 3) and (..., K, 3) with equal (..., K), got {R.shape} and {t.shape}")
     if R.shape[-3] == 0:
         raise ValueError("R: empty hypothesis set (K = 0)")

@@ -33,7 +33,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from . import _checks
-from .planes import DEFAULT_RANK_TOL
+from .planes import DEFAULT_RANK_TOL, _observed
 
 __all__ = ["NumeRefOptions", "NumeRefResult", "nume_ref", "residuals_and_jacobian", "grouped_huber"]
 
@@ -196,6 +196,6 @@ def nume_ref(R0, t0, n1, d1, n2, d2, options: NumeRefOptions = NumeRefOptions())
     R = R0 @ Rotation.from_rotvec(sol.x[:3]).as_matrix()
     # Keep t0 along the directions the warped normals do not observe (the cost does not depend on them).
     _, sv, Vt = np.linalg.svd(n1 @ R.T)
-    observed = Vt[: int(np.sum(sv > options.rank_tol * sv[0]))]
+    observed = Vt[: int(_observed(sv, options.rank_tol).sum())]  # rows of Vt follow the descending sv
     t = t0 + observed.T @ (observed @ (sol.x[3:] - t0))
     return NumeRefResult(R, t, int(sol.nfev), int(sol.njev or 0), int(sol.status), float(sol.cost))

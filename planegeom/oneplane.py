@@ -22,7 +22,7 @@ import numpy as np
 
 from . import _checks
 from . import _kernels as kern
-from .fusion import _take
+from .fusion import _argmin_valid, _fuse_weighted, _normalised, _take
 
 __all__ = [
     "HypothesisGenerator",
@@ -214,24 +214,15 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
     if not (np.all(np.isfinite(score_r)) and np.all(np.isfinite(score_t))):
         raise ValueError("scorer: returned NaN or infinite scores")
 
+    # The batch-first views go back to the kernel layout without copies inside the fusion helpers.
     if options.fusion == "min-cost":
-        big = np.where(hyp_valid_k, 0.0, np.inf)
-        i_r, i_t = np.argmin(kcr.sum(axis=1) + big, axis=0), np.argmin(kct.sum(axis=1) + big, axis=0)
-        R, t = _take(hyp_R, hyp_t, i_r.reshape(lead), i_t.reshape(lead))
+        R, t = _take(hyp_R, hyp_t, _argmin_valid(cost_r.sum(-1), hyp_valid), _argmin_valid(cost_t.sum(-1), hyp_valid))
     elif options.fusion == "max-score":
-        ninf = np.where(hyp_valid, 0.0, -np.inf)
-        R, t = _take(hyp_R, hyp_t, np.argmax(score_r + ninf, -1), np.argmax(score_t + ninf, -1))
+        R, t = _take(hyp_R, hyp_t, _argmin_valid(-score_r, hyp_valid), _argmin_valid(-score_t, hyp_valid))
     else:
-        if options.fusion == "avg":
-            w_r = w_t = hyp_valid_k / hyp_valid_k.sum(axis=0)
-        else:
-            w_r, w_t = (np.where(hyp_valid_k, np.clip(kern.scal_in(kern.flat(sc, lead, (K,))), 0.0, None), 0.0)
-                        for sc in (score_r, score_t))
-            if np.any(w_r.sum(axis=0) <= 0) or np.any(w_t.sum(axis=0) <= 0):
-                raise ValueError("scorer: every problem needs a positive score on a valid hypothesis")
-            w_r, w_t = w_r / w_r.sum(axis=0), w_t / w_t.sum(axis=0)
-        kRm, ktm = kern.weighted_pose_mean(kR, kt, w_r, w_t)
-        R, t = kern.mat_out(kRm).reshape(lead + (3, 3)), kern.vec_out(ktm).reshape(lead + (3,))
+        w_r, w_t = ((np.ones(hyp_valid.shape),) * 2 if options.fusion == "avg" else
+                    (_checks.weights(s, "scorer", hyp_valid.shape) for s in (score_r, score_t)))
+        R, t = _fuse_weighted(hyp_R, hyp_t, _normalised(w_r, hyp_valid, "scorer"), _normalised(w_t, hyp_valid, "scorer"))
 
     m = v.sum(axis=-1)
     if np.any(m <= 1):

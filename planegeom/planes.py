@@ -130,12 +130,16 @@ def canonical_planes(normals, offsets):
     return n * s[..., None], d * s
 
 
+def _observed(sv: np.ndarray, tol: float) -> np.ndarray:
+    """Which of the descending singular values sv (..., k) count: above tol * sigma_max (and > 0)."""
+    return (sv > tol * sv[..., :1]) & (sv[..., :1] > 0)
+
+
 def _normal_rank(n: np.ndarray, w: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     G = np.einsum("...m,...mi,...mj->...ij", w, n, n)
     lam = np.linalg.eigvalsh(G)[..., ::-1]
     sv = np.sqrt(np.clip(lam, 0.0, None))
-    rank = np.sum(sv > tol * sv[..., :1], axis=-1) * (sv[..., 0] > 0)
-    return rank, sv
+    return _observed(sv, tol).sum(axis=-1), sv
 
 
 def normal_rank(normals, weights=None, valid=None, tol: float = DEFAULT_RANK_TOL) -> np.ndarray:

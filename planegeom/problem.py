@@ -98,11 +98,10 @@ def pad_problems(problems):
             raise ValueError(f"problems: item {i} is a {type(p).__name__}, not a PairProblem")
     B = len(problems)
     M = max((p.num_matches for p in problems), default=0)
-    n1 = np.zeros((B, M, 3))
-    n2 = np.zeros((B, M, 3))
-    n1[..., 2] = n2[..., 2] = 1.0
-    d1 = np.ones((B, M))
-    d2 = np.ones((B, M))
+    n1 = np.tile(_checks.PLANE_FILL["normal"], (B, M, 1))
+    n2 = n1.copy()
+    d1 = np.full((B, M), _checks.PLANE_FILL["offset"])
+    d2 = d1.copy()
     valid = np.zeros((B, M), bool)
     for b, p in enumerate(problems):
         m = p.num_matches

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import _checks
+from ._inputs import solver_inputs
 from ..planes import DEFAULT_RANK_TOL
 from .rotation import _rotation_from_normals
 from .translation import _translation_from_offsets
@@ -49,18 +49,8 @@ def relpose_closed_form(n1, d1, n2, d2, weights=None, valid=None, *, R0=None, t0
     With rank 3 the prior does not matter; with rank 2 the translation along the free direction is
     t0's; with rank 1 also the rotation about the normal is R0's. Never NaN.
     """
-    planes, v = _checks.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
-    w = np.ones(v.shape) if weights is None else _checks.weights(weights, "weights", v.shape)
-    w = np.where(v, w, 0.0)
-    R0 = np.eye(3) if R0 is None else _checks.rotations(R0, "R0")
-    t0 = np.zeros(3) if t0 is None else _checks.as_float(t0, "t0", trailing=(3,))
-    lead = _checks.lead_shape(w=(w, 1), R0=(R0, 2), t0=(t0, 1))
-    tol = _checks.finite_scalar(rank_tol, "rank_tol", positive_only=True)
-    M = v.shape[-1]
-    n1, n2 = (np.broadcast_to(planes[k], lead + (M, 3)) for k in ("n1", "n2"))
-    d1, d2 = (np.broadcast_to(planes[k], lead + (M,)) for k in ("d1", "d2"))
-    R, t, rank = _closed_form(n1, d1, n2, d2, np.broadcast_to(w, lead + (M,)),
-                              np.broadcast_to(R0, lead + (3, 3)), np.broadcast_to(t0, lead + (3,)), tol)
+    planes, w, R0, t0, tol = solver_inputs(valid, weights, rank_tol, R0=R0, t0=t0, n1=n1, d1=d1, n2=n2, d2=d2)
+    R, t, rank = _closed_form(planes["n1"], planes["d1"], planes["n2"], planes["d2"], w, R0, t0, tol)
     return PlanePoseFit(R, t, rank, rank < 3)
 
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import _checks
+from ._inputs import solver_inputs
 from ..planes import DEFAULT_RANK_TOL, _normal_rank
 from ..rotations import _align
 
@@ -82,16 +82,6 @@ def relpose_rotation_from_normals(n1, n2, weights=None, valid=None, *, R0=None,
     correspondence) R0 itself; both are flagged ``degenerate``. Never NaN.
     Reference: Kabsch, Acta Cryst. A 1976; Umeyama, PAMI 1991.
     """
-    planes, v = _checks.correspondences(valid, n1=n1, n2=n2)
-    n1, n2 = planes["n1"], planes["n2"]
-    w = np.ones(v.shape) if weights is None else _checks.weights(weights, "weights", v.shape)
-    w = np.where(v, w, 0.0)
-    R0 = np.eye(3) if R0 is None else _checks.rotations(R0, "R0")
-    lead = _checks.lead_shape(w=(w, 1), R0=(R0, 2))
-    M = v.shape[-1]
-    n1, n2 = (np.broadcast_to(x, lead + (M, 3)) for x in (n1, n2))
-    w = np.broadcast_to(w, lead + (M,))
-    R0 = np.broadcast_to(R0, lead + (3, 3))
-    tol = _checks.finite_scalar(rank_tol, "rank_tol", positive_only=True)
-    R, rank, degenerate = _rotation_from_normals(n1, n2, w, R0, tol)
+    planes, w, R0, _, tol = solver_inputs(valid, weights, rank_tol, R0=R0, n1=n1, n2=n2)
+    R, rank, degenerate = _rotation_from_normals(planes["n1"], planes["n2"], w, R0, tol)
     return RotationFit(R, rank, degenerate)

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import _checks
-from ..planes import DEFAULT_RANK_TOL
+from ._inputs import solver_inputs
+from ..planes import DEFAULT_RANK_TOL, _observed
 
 __all__ = ["TranslationFit", "relpose_translation_from_offsets"]
 
@@ -34,7 +34,7 @@ def _translation_from_offsets(n, d1, d2, w, t0, rank_tol):
     lam, V = np.linalg.eigh(G)
     lam, V = lam[..., ::-1], V[..., :, ::-1]
     sv = np.sqrt(np.clip(lam, 0.0, None))
-    keep = (sv > rank_tol * sv[..., :1]) & (sv[..., :1] > 0)
+    keep = _observed(sv, rank_tol)
     inv = np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0)
     dt = np.einsum("...ik,...k,...jk,...j->...i", V, inv, V, g)
     return t0 + dt, keep.sum(axis=-1), sv
@@ -53,15 +53,6 @@ def relpose_translation_from_offsets(n2, d1, d2, weights=None, valid=None, *, t0
     (the eigen-directions of ``sum w n2 n2^T`` with singular value above ``rank_tol * sigma_max``);
     along the other directions t equals t0. ``rank`` reports how many directions were observable.
     """
-    planes, v = _checks.correspondences(valid, n2=n2, d1=d1, d2=d2)
-    n, d1, d2 = planes["n2"], planes["d1"], planes["d2"]
-    w = np.ones(v.shape) if weights is None else _checks.weights(weights, "weights", v.shape)
-    w = np.where(v, w, 0.0)
-    t0 = np.zeros(3) if t0 is None else _checks.as_float(t0, "t0", trailing=(3,))
-    lead = _checks.lead_shape(w=(w, 1), t0=(t0, 1))
-    tol = _checks.finite_scalar(rank_tol, "rank_tol", positive_only=True)
-    M = v.shape[-1]
-    n = np.broadcast_to(n, lead + (M, 3))
-    d1, d2, w = (np.broadcast_to(x, lead + (M,)) for x in (d1, d2, w))
-    t, rank, sv = _translation_from_offsets(n, d1, d2, w, np.broadcast_to(t0, lead + (3,)), tol)
+    planes, w, _, t0, tol = solver_inputs(valid, weights, rank_tol, t0=t0, n2=n2, d1=d1, d2=d2)
+    t, rank, sv = _translation_from_offsets(planes["n2"], planes["d1"], planes["d2"], w, t0, tol)
     return TranslationFit(t, rank, sv)
