@@ -36,6 +36,20 @@ def _microbench(args) -> int:
     return 0
 
 
+def _generate(args) -> int:
+    from .generate import run_generate
+
+    n = 100 if args.subset else args.n
+    if not args.out and not args.report and not args.plot:
+        raise ValueError("out: give --out FILE, --report or --plot (otherwise nothing is kept)")
+    plot = args.plot
+    if args.report and not plot:
+        plot = (args.out[:-4] if args.out and args.out.endswith(".npz") else args.out or f"{args.preset}-seed{args.seed}") + "-report.png"
+    print(run_generate(args.preset, n, args.seed, args.out, report=args.report, plot=plot,
+                       workers=args.workers, progress=not args.quiet))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planegeom", description=planegeom.__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"planegeom {planegeom.__version__}")
@@ -51,6 +65,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--offset-noise", type=float, default=d.problems.offset_noise_m, help="plane offset noise, metres")
     demo.add_argument("--seed", type=int, default=d.seed)
     demo.set_defaults(func=_demo)
+
+    gen = sub.add_parser("generate", help="generate a synthetic pair set (npz) and report its statistics")
+    gen.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synthetic.PRESETS)")
+    gen.add_argument("--n", type=_positive_int, default=1000, help="number of pairs")
+    gen.add_argument("--subset", action="store_true", help="the first 100 pairs only (overrides --n)")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--out", help="output file (.npz)")
+    gen.add_argument("--report", action="store_true", help="print the statistics beside the realism targets and save a PNG of the distributions "
+                          "(at --plot, or beside --out)")
+    gen.add_argument("--plot", help="save a PNG of the distributions here")
+    gen.add_argument("--workers", type=_positive_int, default=1, help="processes (the output is identical)")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    gen.set_defaults(func=_generate)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
     mb.add_argument("--pairs", type=_positive_int, default=10000)

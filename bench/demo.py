@@ -40,7 +40,9 @@ def run_demo(config: DemoConfig = DemoConfig(), methods=None):
     P = pg.random_pairs(config.pairs, config.problems, seed=config.seed)
     problems = P.problems()
     summaries, ms_per_pair = {}, {}
-    names = methods or sorted(pg.refiners.names(), key=lambda n: (n != "initial", n))  # the baseline first
+    # Every refiner that runs on plane-only problems in milliseconds, the baseline first.
+    quick = lambda n: not (pg.refiners.refiner_class(n).requires or pg.refiners.refiner_class(n).slow)
+    names = methods or sorted(filter(quick, pg.refiners.names()), key=lambda n: (n != "initial", n))
     for name in names:
         results = pg.refiners.get(name).refine_batch(problems)
         R = np.stack([r.pose.R for r in results])

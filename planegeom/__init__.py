@@ -56,7 +56,10 @@ from .rotations import (
     rotation_between,
     rotation_mean,
 )
-from . import refiners
+from . import observe, refiners
+from .dataset import Dataset, GroundTruth, PairItem, load_dataset, save_dataset
+from .problem import MP3D_UP_AXIS
+from .templates import PoseTemplates, load_templates
 from .solvers import (
     PlanePoseFit,
     RotationFit,
@@ -71,7 +74,16 @@ from .solvers import (
 __all__ = [
     "__version__",
     "refiners",
+    "observe",
+    "Dataset",
+    "GroundTruth",
+    "PairItem",
+    "load_dataset",
+    "save_dataset",
+    "PoseTemplates",
+    "load_templates",
     "MP3D_K",
+    "MP3D_UP_AXIS",
     "PairProblem",
     "RefineResult",
     "pad_problems",

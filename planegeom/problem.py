@@ -14,10 +14,14 @@ from . import _checks
 from .planes import PlaneSet
 from .pose import Pose
 
-__all__ = ["PairProblem", "RefineResult", "MP3D_K", "pad_problems"]
+__all__ = ["PairProblem", "RefineResult", "MP3D_K", "MP3D_UP_AXIS", "pad_problems"]
 
 #: Matterport3D-like intrinsics: 640 x 480, f = 517.97, principal point (320, 240).
 MP3D_K = np.array([[517.97, 0.0, 320.0], [0.0, 517.97, 240.0], [0.0, 0.0, 1.0]])
+
+#: World up in the OpenCV frame of an MP3D camera (pitch -11°, no roll): every MP3D relative rotation
+#: is a yaw about this axis (research/baselines.md, "MP3D camera geometry").
+MP3D_UP_AXIS = (0.0, -float(np.cos(np.radians(11.0))), -float(np.sin(np.radians(11.0))))
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,7 +33,9 @@ class PairProblem:
     planes2[matches[i, 1]]), possibly wrong, possibly none; initial: the initial pose
     ``cam2_from_cam1``; K: (3, 3) intrinsics of both views (default ``MP3D_K``); image1, image2:
     optional (H, W) or (H, W, 3) uint8 images for pixel-based refiners; match_scores: optional (M,)
-    matcher confidences in [0, 1].
+    matcher confidences in [0, 1]; template_probs: optional (rotation (32,), translation (32,))
+    probabilities of a pose classifier over the k-means templates ``planegeom.load_templates(
+    template_set)`` (SparsePlanes' camera head; each sums to 1); template_set: "mp3d" or "scannet".
     """
 
     planes1: PlaneSet
@@ -40,6 +46,8 @@ class PairProblem:
     image1: np.ndarray | None = None
     image2: np.ndarray | None = None
     match_scores: np.ndarray | None = None
+    template_probs: tuple[np.ndarray, np.ndarray] | None = None
+    template_set: str = "mp3d"
 
     def __post_init__(self):
         for name in ("planes1", "planes2"):
@@ -75,6 +83,19 @@ class PairProblem:
             if s.shape != (m.shape[0],) or np.any((s < 0) | (s > 1)):
                 raise ValueError(f"match_scores: expected {m.shape[0]} values in [0, 1], got shape {s.shape}")
             object.__setattr__(self, "match_scores", s)
+        if self.template_set not in ("mp3d", "scannet"):
+            raise ValueError(f"template_set: expected 'mp3d' or 'scannet', got {self.template_set!r}")
+        if self.template_probs is not None:
+            if not isinstance(self.template_probs, tuple) or len(self.template_probs) != 2:
+                raise ValueError("template_probs: expected a tuple (rotation_probs, translation_probs)")
+            probs = []
+            for p, part in zip(self.template_probs, ("rotation", "translation")):
+                p = _checks.as_float(p, "template_probs")
+                if p.shape != (32,) or np.any(p < 0) or abs(p.sum() - 1.0) > 1e-6:
+                    raise ValueError(f"template_probs: the {part} probabilities must be 32 non-negative values summing to 1, "
+                                     f"got shape {p.shape}, sum {p.sum():.6g}")
+                probs.append(p)
+            object.__setattr__(self, "template_probs", tuple(probs))
 
     @property
     def num_matches(self) -> int:
@@ -118,7 +139,8 @@ class RefineResult:
 
     pose: the estimated ``cam2_from_cam1``; hypotheses: the candidate poses (batched ``Pose``) when
     the method has them; scores: (rotation scores, translation scores) of the hypotheses, or None;
-    inliers: (M,) bool over the problem's matches, or None; iterations: solver iterations (0 for
+    inliers: (M,) bool over the problem's matches, or None; matches: (K, 2) int correspondences the
+    method chose itself (e.g. SparsePlanes' Hungarian assignment), or None; iterations: solver iterations (0 for
     closed forms); status: "ok" or a short reason (e.g. "no-matches", "degenerate"); wall_time_s:
     this problem's share of the batch time.
     """
@@ -127,6 +149,7 @@ class RefineResult:
     hypotheses: Pose | None = None
     scores: tuple[np.ndarray, np.ndarray] | None = None
     inliers: np.ndarray | None = None
+    matches: np.ndarray | None = None
     iterations: int = 0
     status: str = "ok"
     wall_time_s: float = 0.0

@@ -15,11 +15,19 @@ from importlib import metadata
 
 from ..problem import PairProblem, RefineResult
 
-__all__ = ["Refiner", "NoOptions", "register", "get", "names", "ENTRY_POINT_GROUP"]
+__all__ = ["Refiner", "NoOptions", "register", "get", "names", "ENTRY_POINT_GROUP", "REQUIREMENTS", "refiner_class"]
 
 ENTRY_POINT_GROUP = "planegeom.refiners"
 
 _REGISTRY: dict[str, type] = {}
+
+#: What a refiner may need from a problem beyond planes, matches and the initial pose.
+REQUIREMENTS = {
+    "images": lambda p: p.image1 is not None and p.image2 is not None,
+    "masks": lambda p: p.planes1.masks is not None and p.planes2.masks is not None,
+    "embeddings": lambda p: p.planes1.embeddings is not None and p.planes2.embeddings is not None,
+    "template_probs": lambda p: p.template_probs is not None,
+}
 
 
 @dataclass(frozen=True)
@@ -37,6 +45,10 @@ class Refiner:
 
     name: str = ""
     Options: type = NoOptions
+    #: the problem fields it reads beyond planes, matches and the initial pose (keys of REQUIREMENTS)
+    requires: frozenset = frozenset()
+    #: a deliberately slow replica (seconds per pair): benchmarks may run it on fewer pairs and say so
+    slow: bool = False
 
     def __init__(self, options=None):
         if options is None:
@@ -47,6 +59,11 @@ class Refiner:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.options!r})"
+
+    @classmethod
+    def missing(cls, problem: PairProblem) -> list[str]:
+        """The requirements ``problem`` does not meet (empty when the refiner can run on it)."""
+        return [r for r in sorted(cls.requires) if not REQUIREMENTS[r](problem)]
 
     def refine(self, problem: PairProblem) -> RefineResult:
         """Refine one problem (a thin wrapper of ``refine_batch``)."""
@@ -90,8 +107,8 @@ def names() -> list[str]:
     return sorted(set(_REGISTRY) | set(_entry_points()))
 
 
-def get(name: str, **options) -> Refiner:
-    """The refiner ``name`` built with ``options`` (its Options fields; unknown names are an error)."""
+def refiner_class(name: str) -> type:
+    """The ``Refiner`` subclass registered (or offered by an entry point) as ``name``."""
     if name not in _REGISTRY:
         ep = _entry_points().get(name)
         if ep is None:
@@ -102,7 +119,12 @@ def get(name: str, **options) -> Refiner:
         if cls.name != name:
             raise ValueError(f"name: the entry point {name!r} loads the refiner {cls.name!r}")
         _REGISTRY.setdefault(name, cls)
-    cls = _REGISTRY[name]
+    return _REGISTRY[name]
+
+
+def get(name: str, **options) -> Refiner:
+    """The refiner ``name`` built with ``options`` (its Options fields; unknown names are an error)."""
+    cls = refiner_class(name)
     known = {f.name for f in fields(cls.Options)}
     unknown = sorted(set(options) - known)
     if unknown:
@@ -112,3 +134,4 @@ def get(name: str, **options) -> Refiner:
 
 
 from . import analytic, numerical  # noqa: E402,F401  (register the core's refiners)
+from . import image  # noqa: E402,F401  (register the core's pixel-based refiners)

@@ -13,9 +13,11 @@ from .. import _checks
 from ..oneplane import OnePlaneOptions, SoftInlierScorer, oneplane_ransac
 from ..planes import DEFAULT_RANK_TOL
 from ..pose import Pose
-from ..problem import RefineResult, pad_problems
+from ..problem import MP3D_UP_AXIS, RefineResult, pad_problems
 from ..ransac import RansacOptions, ransac_planes
 from ..solvers.closed_form import relpose_closed_form
+from ..solvers.translation import relpose_translation_from_offsets
+from ..solvers.upright import nearest_rotation_about_axis, relpose_rotation_about_axis, upright_axis, upright_hypotheses
 from . import Refiner, register
 
 __all__ = ["InitialRefiner", "ClosedFormRefiner", "Ransac3plRefiner", "Ransac2plRefiner", "OnePlaneRefiner"]
@@ -31,14 +33,30 @@ class InitialRefiner(Refiner):
         return [RefineResult(p.initial, status="ok") for p in problems]
 
 
+def _check_axis(options) -> None:
+    if options.upright_axis is not None:
+        upright_axis(options.upright_axis)
+
+
 @dataclass(frozen=True)
 class ClosedFormOptions:
-    """rank_tol: normal-rank threshold below which directions keep the initial pose."""
+    """rank_tol: normal-rank threshold below which directions keep the initial pose; upright_axis:
+    None, or a unit axis (camera coordinates) the rotation is restricted to (an explicit upright
+    prior, e.g. ``MP3D_UP_AXIS``; the 1-DOF closed form ``relpose_rotation_about_axis``)."""
 
     rank_tol: float = DEFAULT_RANK_TOL
+    upright_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
+        _check_axis(self)
+
+
+@dataclass(frozen=True)
+class UprightClosedFormOptions(ClosedFormOptions):
+    """``ClosedFormOptions`` with the MP3D upright axis."""
+
+    upright_axis: tuple[float, float, float] | None = MP3D_UP_AXIS
 
 
 @register
@@ -51,12 +69,27 @@ class ClosedFormRefiner(Refiner):
 
     def _solve(self, problems):
         R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
-        fit = relpose_closed_form(n1, d1, n2, d2, valid=valid, R0=R0, t0=t0, rank_tol=self.options.rank_tol)
+        o = self.options
+        if o.upright_axis is None:
+            fit = relpose_closed_form(n1, d1, n2, d2, valid=valid, R0=R0, t0=t0, rank_tol=o.rank_tol)
+            R, t, degenerate = fit.R, fit.t, fit.degenerate
+        else:
+            R, uninformed = relpose_rotation_about_axis(n1, n2, o.upright_axis, valid=valid, R0=R0, rank_tol=o.rank_tol)
+            tf = relpose_translation_from_offsets(n2, d1, d2, valid=valid, t0=t0, rank_tol=o.rank_tol)
+            R, t, degenerate = R, tf.t, uninformed | (tf.rank < 3)
         out = []
         for b, p in enumerate(problems):
-            status = "no-matches" if p.num_matches == 0 else ("degenerate" if fit.degenerate[b] else "ok")
-            out.append(RefineResult(Pose._unchecked(fit.R[b], fit.t[b]), status=status))
+            status = "no-matches" if p.num_matches == 0 else ("degenerate" if degenerate[b] else "ok")
+            out.append(RefineResult(Pose._unchecked(R[b], t[b]), status=status))
         return out
+
+
+@register
+class UprightClosedFormRefiner(ClosedFormRefiner):
+    """The closed form with the rotation restricted to a yaw about the MP3D up axis (explicit prior)."""
+
+    name = "closed-form-upright"
+    Options = UprightClosedFormOptions
 
 
 @dataclass(frozen=True)
@@ -110,9 +143,19 @@ class OnePlaneRefinerOptions:
     rot_scale: float = 0.1
     trans_scale: float = 0.25
     temperature: float = 1.0
+    upright_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         SoftInlierScorer(self.rot_scale, self.trans_scale, self.temperature)  # validates
+        _check_axis(self)
+
+
+@dataclass(frozen=True)
+class UprightOnePlaneRefinerOptions(OnePlaneRefinerOptions):
+    """``OnePlaneRefinerOptions`` with the MP3D upright axis: the initial rotation is projected onto
+    the yaws about it and every hypothesis is a yaw (``upright_hypotheses``)."""
+
+    upright_axis: tuple[float, float, float] | None = MP3D_UP_AXIS
 
 
 class OnePlaneRefiner(Refiner):
@@ -124,7 +167,11 @@ class OnePlaneRefiner(Refiner):
     def _solve(self, problems):
         R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
         o = self.options
-        res = oneplane_ransac(R0, t0, n1, d1, n2, d2, valid, options=OnePlaneOptions(
+        extra = {}
+        if o.upright_axis is not None:
+            R0 = nearest_rotation_about_axis(R0, o.upright_axis)
+            extra["generator"] = upright_hypotheses(o.upright_axis)
+        res = oneplane_ransac(R0, t0, n1, d1, n2, d2, valid, **extra, options=OnePlaneOptions(
             fusion=self.fusion, scorer=SoftInlierScorer(o.rot_scale, o.trans_scale, o.temperature)))
         out = []
         for b, p in enumerate(problems):
@@ -140,5 +187,10 @@ for _fusion, _suffix in (("avg", "avg"), ("min-cost", "mincost"), ("max-score", 
     register(type(f"OnePlane{_suffix.capitalize()}Refiner", (OnePlaneRefiner,), {
         "name": f"oneplane-{_suffix}", "fusion": _fusion,
         "__doc__": f"One-plane RANSAC, analytic hypotheses, {_fusion} fusion (paper Sec. 4.2).",
+        "__module__": __name__,
+    }))
+    register(type(f"UprightOnePlane{_suffix.capitalize()}Refiner", (OnePlaneRefiner,), {
+        "name": f"oneplane-{_suffix}-upright", "fusion": _fusion, "Options": UprightOnePlaneRefinerOptions,
+        "__doc__": f"One-plane RANSAC with yaw-only hypotheses about the MP3D up axis, {_fusion} fusion.",
         "__module__": __name__,
     }))

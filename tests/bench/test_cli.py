@@ -21,11 +21,12 @@ def test_no_command_prints_help(capsys):
     assert "demo" in capsys.readouterr().out
 
 
-def test_demo_prints_every_method(capsys):
+def test_demo_prints_every_quick_plane_only_method(capsys):
     assert cli.main(["demo", "--pairs", "60", "--planes", "6", "--seed", "3"]) == 0
     out = capsys.readouterr().out
     for name in planegeom.refiners.names():
-        assert name in out
+        cls = planegeom.refiners.refiner_class(name)
+        assert (name in out) == (not cls.requires and not cls.slow), name
     assert "Translation" in out and "Rotation" in out and "ms/pair" in out
 
 

@@ -5,10 +5,14 @@ import pytest
 
 import planegeom as pg
 from planegeom import refiners
+from planegeom.problem import MP3D_UP_AXIS
+from planegeom.solvers.upright import nearest_rotation_about_axis
 from tests.strategies import exact_correspondences, rng_of
 
+UPRIGHT = ["closed-form-upright", "oneplane-avg-upright", "oneplane-maxscore-upright", "oneplane-mincost-upright",
+           "oneplane-soft-upright"]
 ALL = ["closed-form", "initial", "nume-ref-2", "oneplane-avg", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft",
-       "ransac-2pl", "ransac-3pl"]
+       "ransac-2pl", "ransac-3pl"] + UPRIGHT
 
 
 def _problem(n1, d1, n2, d2, R0, t0):
@@ -61,11 +65,13 @@ def test_small_sets_keep_a_proper_pose(name, M):
     assert np.all(np.isfinite(res.pose.R)) and np.all(np.isfinite(res.pose.t))
     np.testing.assert_allclose(res.pose.R.T @ res.pose.R, np.eye(3), atol=1e-9)
     if M == 0:
-        np.testing.assert_allclose(res.pose.R, R0, atol=1e-12)
+        # upright refiners keep the initial rotation's projection onto the yaws about their axis
+        expected = nearest_rotation_about_axis(R0, MP3D_UP_AXIS) if name in UPRIGHT else R0
+        np.testing.assert_allclose(res.pose.R, expected, atol=1e-12)
         np.testing.assert_allclose(res.pose.t, t0, atol=1e-12)
         assert res.status in ("ok", "no-matches")
     cr, ct = pg.plane_costs(res.pose.R[None], res.pose.t[None], n1, d1, n2, d2)
-    if M == 1 and (name == "closed-form" or name.startswith("oneplane")):
+    if M == 1 and (name == "closed-form" or name.startswith("oneplane")) and name not in UPRIGHT:
         # one exact correspondence: its plane is matched exactly (the official m = 1 rule for one-plane)
         assert cr[0, 0] < 1e-9 and ct[0, 0] < 1e-9
     if M == 2 and name == "closed-form":
@@ -126,3 +132,40 @@ def test_refiners_improve_noisy_rotations():
     for name in ("ransac-3pl", "ransac-2pl", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft"):
         R = np.stack([r.pose.R for r in refiners.get(name).refine_batch(P.problems())])
         assert np.median(pg.rotation_error_deg(R, P.R_gt)) < 0.6 * base, name
+
+
+def _upright_problems(n, seed, *, outliers=0.0, noise_deg=0.0):
+    from planegeom.solvers.upright import rotation_about_axis
+
+    rng = rng_of(seed)
+    axis = np.array(MP3D_UP_AXIS)
+    P = pg.random_pairs(n, pg.RandomPairsConfig(num_planes=6, outlier_ratio=outliers, normal_noise_deg=noise_deg,
+                                                init_rot_noise_deg=12, max_rotation_deg=0.0), seed=seed)
+    out, gts = [], []
+    for prob, t_gt in zip(P.problems(), P.t_gt):
+        R_gt = rotation_about_axis(axis, rng.uniform(-np.pi, np.pi))
+        # Re-express the pair with an upright ground truth: view-2 planes warped by (R_gt, t_gt).
+        n1, d1 = prob.planes1.normals, prob.planes1.offsets
+        n2, d2 = pg.warp_planes(n1, d1, R_gt, t_gt)
+        keep = d2 > 0.1
+        R0, t0 = _perturbed(rng, R_gt, t_gt, deg=12.0, metres=0.3)
+        out.append(_problem(n1[keep], d1[keep], n2[keep], d2[keep], R0, t0))
+        gts.append(R_gt)
+    return out, np.stack(gts)
+
+
+@pytest.mark.parametrize("name", UPRIGHT)
+def test_upright_refiners_recover_the_yaw_and_stay_upright(name):
+    probs, R_gt = _upright_problems(20, 30)
+    R = np.stack([r.pose.R for r in refiners.get(name).refine_batch(probs)])
+    np.testing.assert_allclose(R @ np.array(MP3D_UP_AXIS), np.broadcast_to(MP3D_UP_AXIS, (20, 3)), atol=1e-9)
+    err = pg.rotation_error_deg(R, R_gt)
+    # Avg and Soft fuse the (wrong) initial yaw with the exact hypotheses; the others pick exact ones.
+    assert np.median(err) < (3.0 if name in ("oneplane-avg-upright", "oneplane-soft-upright") else 1e-6), name
+
+
+def test_upright_prior_beats_the_free_rotation_on_noisy_upright_data():
+    probs, R_gt = _upright_problems(200, 31, noise_deg=4.0)
+    free = np.stack([r.pose.R for r in refiners.get("closed-form").refine_batch(probs)])
+    up = np.stack([r.pose.R for r in refiners.get("closed-form-upright").refine_batch(probs)])
+    assert np.median(pg.rotation_error_deg(up, R_gt)) < 0.8 * np.median(pg.rotation_error_deg(free, R_gt))

@@ -9,8 +9,9 @@ import planegeom as pg
 from planegeom import refiners
 from planegeom.refiners import Refiner, register
 
-CORE = ["closed-form", "initial", "nume-ref-2", "oneplane-avg", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft",
-        "ransac-2pl", "ransac-3pl"]
+CORE = ["closed-form", "closed-form-upright", "initial", "nume-ref-2", "oneplane-avg", "oneplane-avg-upright",
+        "oneplane-maxscore", "oneplane-maxscore-upright", "oneplane-mincost", "oneplane-mincost-upright", "oneplane-soft",
+        "oneplane-soft-upright", "ransac-2pl", "ransac-3pl"]
 
 
 def test_core_refiners_are_listed():

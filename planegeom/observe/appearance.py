@@ -1,0 +1,185 @@
+"""Seeded appearance model: a unit embedding per detected plane, alike for planes that look alike.
+
+Model (D = ``dim``, s = ``group_share``; every Gaussian vector below is N(0, I_D / D), so its norm is
+about 1):
+
+* each appearance group ("surface", e.g. walls painted the same) has a code g_group, each physical
+  plane instance a code u_instance, and the instance's *code* is
+  ``c = normalize(sqrt(s) g_group + sqrt(1 - s) u_instance)``;
+* a detection's embedding is ``normalize(c + sigma w)`` with fresh per-view noise w: sigma =
+  ``view_noise`` for a true detection, ``sqrt(view_noise^2 + fragment_noise^2)`` for a fragment
+  (which shows its parent instance's code), and ``view_noise`` for a random spurious plane, whose
+  code is built like an instance's from the group code of a group drawn uniformly among the pair's
+  groups and a fresh instance part (a fresh code alone when the pair has no labelled plane).
+
+For large D the expected cosine similarities are about ``1 / (1 + sigma^2)`` for two views of the
+same instance, ``s / (1 + sigma^2)`` for two instances of one group and 0 otherwise (std about
+1 / sqrt(D)).
+
+Determinism: the codes g and u come from a counter-based generator (Philox) keyed by a key drawn
+once from the pair's generator, with one stream per group or instance id, so an instance has the
+same code in both views whatever else was detected (or missed); the noise and the random spurious
+planes' parts then come from the pair's generator, view 1 first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _knobs
+from .detection import Detections
+
+__all__ = ["AppearanceModel", "PlaneLabels"]
+
+_INSTANCE_STREAM, _GROUP_STREAM = 0, 1
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneLabels:
+    """Who each detected plane of one view is, for the appearance model.
+
+    instance: (M,) int64, the physical instance id of the GT plane a detection shows (for a fragment,
+    its parent's), -1 for a random spurious plane; group: (M,) int64, that instance's appearance
+    group, -1 exactly where instance is -1; spurious: (M,) bool, True for fragments and random planes.
+    """
+
+    instance: np.ndarray
+    group: np.ndarray
+    spurious: np.ndarray
+
+    def __post_init__(self):
+        inst = _knobs.indices(self.instance, "instance", low=-1)
+        grp = _knobs.indices(self.group, "group", low=-1)
+        sp = np.asarray(self.spurious)
+        if sp.size == 0 and sp.ndim == 1:
+            sp = sp.astype(bool)
+        if sp.dtype != np.bool_ or sp.shape != inst.shape or grp.shape != inst.shape:
+            raise ValueError(f"instance, group, spurious: expected (M,) int, (M,) int and (M,) bool, got "
+                             f"{inst.shape}, {grp.shape} and {sp.dtype} {sp.shape}")
+        if np.any((inst < 0) != (grp < 0)):
+            raise ValueError("group: must be -1 exactly where instance is -1 (random spurious planes)")
+        if np.any((inst < 0) & ~sp):
+            raise ValueError("instance: -1 is only allowed for spurious planes")
+        for name, a in (("instance", inst), ("group", grp), ("spurious", sp)):
+            a = a.copy()
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
+    def __len__(self) -> int:
+        return self.instance.shape[0]
+
+    @classmethod
+    def from_detections(cls, detections: Detections, instance_ids, group_ids) -> PlaneLabels:
+        """Labels of ``detections`` from the per-GT-plane instance ids and group ids, (M_gt,) non-negative ints."""
+        if not isinstance(detections, Detections):
+            raise ValueError(f"detections: expected Detections, got {type(detections).__name__}")
+        inst = _knobs.indices(instance_ids, "instance_ids", low=0)
+        grp = _knobs.indices(group_ids, "group_ids", low=0)
+        if grp.shape != inst.shape:
+            raise ValueError(f"group_ids: expected shape {inst.shape} to match instance_ids, got {grp.shape}")
+        parent = detections.parent
+        if parent.size and parent.max() >= inst.size:
+            raise ValueError(f"instance_ids: {inst.size} GT planes, but a detection comes from GT plane {parent.max()}")
+        shown = parent >= 0
+        instance = np.where(shown, inst[np.where(shown, parent, 0)] if inst.size else -1, -1)
+        group = np.where(shown, grp[np.where(shown, parent, 0)] if grp.size else -1, -1)
+        return cls(instance.astype(np.int64), group.astype(np.int64), detections.spurious)
+
+
+@dataclass(frozen=True)
+class AppearanceModel:
+    """Knobs of the appearance model (see the module docstring).
+
+    dim: embedding size (256, as the official matcher's plane descriptors); group_share: s in [0, 1],
+    how much of an instance's code its group shares; view_noise: per-view noise level (>= 0);
+    fragment_noise: extra noise of a fragment relative to its parent (>= 0).
+    """
+
+    dim: int = 256
+    group_share: float = 0.5
+    view_noise: float = 0.5
+    fragment_noise: float = 0.5
+
+    def __post_init__(self):
+        _knobs.count(self.dim, "dim", minimum=1)
+        _knobs.probability(self.group_share, "group_share")
+        _knobs.nonneg(self.view_noise, "view_noise")
+        _knobs.nonneg(self.fragment_noise, "fragment_noise")
+
+    def embed(self, labels1: PlaneLabels, labels2: PlaneLabels, rng) -> tuple[np.ndarray, np.ndarray]:
+        """Unit embeddings (M1, dim) and (M2, dim) of the detected planes of views 1 and 2.
+
+        Attach them with ``dataclasses.replace(planes, embeddings=e)``. An instance id must have the
+        same group in both views.
+        """
+        for name, lab in (("labels1", labels1), ("labels2", labels2)):
+            if not isinstance(lab, PlaneLabels):
+                raise ValueError(f"{name}: expected PlaneLabels, got {type(lab).__name__}")
+        _knobs.generator(rng)
+        key = rng.integers(0, np.iinfo(np.uint64).max, size=2, dtype=np.uint64, endpoint=True)
+        inst = np.concatenate([labels1.instance, labels2.instance])
+        grp = np.concatenate([labels1.group, labels2.group])
+        inst, grp = inst[inst >= 0], grp[inst >= 0]
+        ids, first = np.unique(inst, return_index=True)
+        id_group = grp[first]
+        clash = np.flatnonzero(id_group[np.searchsorted(ids, inst)] != grp)
+        if clash.size:
+            i = inst[clash[0]]
+            raise ValueError(f"labels1, labels2: instance {i} has two groups ({id_group[ids == i][0]} and {grp[clash[0]]})")
+        groups = np.unique(id_group)
+        keyed = _KeyedCodes(key, self.dim)
+        group_codes = keyed.codes(_GROUP_STREAM, groups) if self.group_share > 0 else None
+        own = keyed.codes(_INSTANCE_STREAM, ids)
+        codes = self._mix(None if group_codes is None else group_codes[np.searchsorted(groups, id_group)], own)
+        return (self._observe(labels1, ids, codes, group_codes, rng),
+                self._observe(labels2, ids, codes, group_codes, rng))
+
+    def _mix(self, group: np.ndarray | None, own: np.ndarray) -> np.ndarray:
+        """Instance codes (K, D) from group codes (K, D) (None: no group part) and own parts (K, D)."""
+        s = self.group_share
+        c = own if group is None else np.sqrt(s) * group + np.sqrt(1.0 - s) * own
+        return c / np.linalg.norm(c, axis=-1, keepdims=True)
+
+    def _observe(self, labels: PlaneLabels, ids: np.ndarray, codes: np.ndarray, group_codes: np.ndarray | None,
+                 rng) -> np.ndarray:
+        M, D = len(labels), self.dim
+        if M == 0:
+            return np.zeros((0, D))
+        base = np.empty((M, D))
+        random = labels.instance < 0
+        base[~random] = codes[np.searchsorted(ids, labels.instance[~random])]
+        n_rand = int(random.sum())
+        if n_rand:
+            own = rng.standard_normal((n_rand, D)) / np.sqrt(D)
+            if group_codes is not None and group_codes.shape[0]:
+                base[random] = self._mix(group_codes[rng.integers(0, group_codes.shape[0], n_rand)], own)
+            else:
+                base[random] = self._mix(None, own)
+        sigma = np.where(labels.spurious & ~random, np.hypot(self.view_noise, self.fragment_noise), self.view_noise)
+        if np.any(sigma > 0):
+            base += sigma[:, None] * rng.standard_normal((M, D)) / np.sqrt(D)
+        return base / np.linalg.norm(base, axis=-1, keepdims=True)
+
+
+class _KeyedCodes:
+    """Gaussian codes N(0, I_D / D) keyed by (stream, id): Philox (counter-based) under the pair's key,
+    with the counter's two high words set to (id, stream), so every id has its own stream, disjoint
+    from the others (a code uses about D / 4 counter steps of the low word)."""
+
+    def __init__(self, key: np.ndarray, dim: int):
+        self._key, self._dim = key, dim
+        self._bits = np.random.Philox(key=key)
+        self._gen = np.random.Generator(self._bits)
+
+    def codes(self, stream: int, ids: np.ndarray) -> np.ndarray:
+        out = np.empty((ids.size, self._dim))
+        for r, ident in enumerate(ids.tolist()):
+            self._bits.state = {
+                "bit_generator": "Philox",
+                "state": {"counter": np.array([0, 0, ident, stream], dtype=np.uint64), "key": self._key},
+                "buffer": np.zeros(4, dtype=np.uint64), "buffer_pos": 4, "has_uint32": 0, "uinteger": 0,
+            }
+            out[r] = self._gen.standard_normal(self._dim)
+        return out / np.sqrt(self._dim)

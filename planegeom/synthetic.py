@@ -1,0 +1,355 @@
+"""The synthetic sparse-view benchmark: presets, and pairs generated from them (serial or parallel).
+
+A preset is a frozen bundle of knobs: the room generator, the camera-pair sampler, the renderer's
+resolution, the visibility threshold, the overlap window and the observation models (detection,
+appearance, matching, initial pose, template classifier). Pair i of ``generate(preset, n, seed)``
+depends only on (preset, seed, i): its random streams are ``SeedSequence([seed, i, stream])``, and its
+room is room ``i // preset.pairs_per_room`` of the seed. So the same preset and seed give the same
+bytes in any order, serial or in parallel.
+
+Per pair: draw a room; place camera 1 in free space; draw ``cam2_from_cam1`` from the templates;
+reject the pair when camera 2 is outside the room or inside furniture, when the image overlap is
+outside ``overlap_range`` or when fewer than ``min_matches`` planes are visible in both views (over
+``min_area_fraction`` of each image); then observe: detections of each view, appearance embeddings,
+the initial pose, the template classifier, candidate matches.
+
+Convention: OpenCV cameras, metres, ``cam2_from_cam1``; K is the 640 x 480 MP3D intrinsics for every
+preset (masks at a lower resolution cover the same field of view, see ``views.scaled_intrinsics``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _version
+from .camera_pairs import CAMERA_PRESETS, CameraPairConfig, sample_first_cameras, sample_relative_pose
+from .dataset import GroundTruth, PairItem
+from .observe import (
+    AppearanceModel,
+    CorruptedMatcher,
+    DetectionModel,
+    IdentityInit,
+    PlaneLabels,
+    RegressionInit,
+    SinkhornMatcher,
+    TemplateInit,
+    oracle_matches,
+    true_matches,
+)
+from .planes import PlaneSet
+from .pose import Pose
+from .problem import MP3D_K, PairProblem
+from .scenes import RoomConfig, generate_scene
+from .views import pair_ground_truth, scaled_intrinsics
+
+__all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pair", "stream", "preset_meta"]
+
+# Stream ids of SeedSequence([seed, pair, stream]); the room uses SeedSequence([seed, room, ROOM]).
+_ROOM, _CAMERAS, _DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(8)
+_RENDER_BATCH = 8  # candidate pairs rendered per ray-casting call
+_SCREEN_SIZE = (64, 48)  # coarse render that screens candidate pairs
+
+
+@dataclass(frozen=True)
+class SyntheticPreset:
+    """Every knob of a synthetic pair set.
+
+    matcher: "oracle", a ``CorruptedMatcher`` or a ``SinkhornMatcher``; initial: the initial-pose
+    model; classifier: the template classifier whose probabilities go into
+    ``PairProblem.template_probs`` (when ``initial`` is a ``TemplateInit`` its own result is used);
+    resolution: (W, H) of the plane-id / depth renders and of the masks; rgb: also render 640 x 480
+    textured images (masks then come at 640 x 480); min_area_fraction: share of the image a plane must
+    cover to count as visible; overlap_range: accepted image overlap; min_matches: least number of
+    planes visible in both views; pairs_per_room: consecutive pairs sharing a room; max_attempts:
+    relative poses tried per pair before the room is redrawn; placements: camera-1 placements tried per
+    relative pose; camera_margin_m: least distance of both cameras from walls, floor, ceiling and
+    furniture; overlap_decay: None, or a selection preference for low overlap: a candidate pair with
+    overlap o is kept with probability exp(-o / overlap_decay) (real pair sets were selected from
+    scans with a bias towards wide baselines; this knob models that selection).
+    """
+
+    name: str
+    room: RoomConfig = field(default_factory=RoomConfig)
+    cameras: CameraPairConfig = field(default_factory=CameraPairConfig)
+    detection: DetectionModel = field(default_factory=DetectionModel)
+    appearance: AppearanceModel = field(default_factory=AppearanceModel)
+    matcher: object = "oracle"
+    initial: object = field(default_factory=lambda: RegressionInit.preset("mp3d"))
+    classifier: TemplateInit = field(default_factory=lambda: TemplateInit.preset("mp3d"))
+    resolution: tuple[int, int] = (160, 120)
+    rgb: bool = False
+    min_area_fraction: float = 0.01
+    overlap_range: tuple[float, float] = (0.005, 0.70)
+    min_matches: int = 1
+    pairs_per_room: int = 1
+    max_attempts: int = 60
+    placements: int = 16
+    camera_margin_m: float = 0.4
+    overlap_decay: float | None = None
+
+    def __post_init__(self):
+        if not (self.matcher == "oracle" or isinstance(self.matcher, (CorruptedMatcher, SinkhornMatcher))):
+            raise ValueError(f"matcher: expected 'oracle', a CorruptedMatcher or a SinkhornMatcher, got {self.matcher!r}")
+        if not isinstance(self.initial, (RegressionInit, TemplateInit, IdentityInit)):
+            raise ValueError(f"initial: expected a RegressionInit, TemplateInit or IdentityInit, got {self.initial!r}")
+        if self.classifier.template_set != self.cameras.templates:
+            raise ValueError(f"classifier: its template set {self.classifier.template_set!r} differs from the "
+                             f"cameras' {self.cameras.templates!r}")
+        W, H = self.resolution
+        if not (isinstance(W, int) and isinstance(H, int) and 8 <= W <= 640 and 8 <= H <= 480 and W * 3 == H * 4):
+            raise ValueError(f"resolution: expected (W, H) integers with a 4:3 aspect, at most 640 x 480, got {self.resolution}")
+        if not 0 < self.min_area_fraction < 1:
+            raise ValueError(f"min_area_fraction: expected a value in (0, 1), got {self.min_area_fraction}")
+        if not (isinstance(self.camera_margin_m, (int, float)) and 0 < self.camera_margin_m < 2):
+            raise ValueError(f"camera_margin_m: expected a distance in (0, 2) m, got {self.camera_margin_m!r}")
+        if self.overlap_decay is not None and not (isinstance(self.overlap_decay, (int, float)) and self.overlap_decay > 0):
+            raise ValueError(f"overlap_decay: expected None or a positive number, got {self.overlap_decay!r}")
+        lo, hi = self.overlap_range
+        if not 0 <= lo < hi <= 1:
+            raise ValueError(f"overlap_range: expected 0 <= low < high <= 1, got {self.overlap_range}")
+        for name in ("min_matches", "pairs_per_room", "max_attempts", "placements"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "min_matches" else 1):
+                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+
+    @property
+    def mask_size(self) -> tuple[int, int]:
+        return (640, 480) if self.rgb else self.resolution
+
+    def replace(self, **changes) -> "SyntheticPreset":
+        return dataclasses.replace(self, **changes)
+
+
+#: Rooms of the MP3D-like presets: Matterport3D houses have large open rooms and many objects; these
+#: ranges (with the knobs of ``_MP3D``) meet the realism targets (``planegeom.calibration``) on the
+#: test set; see the README's calibration table.
+MP3D_ROOMS = RoomConfig(width_range_m=(5.0, 16.0), depth_range_m=(5.0, 16.0), furniture_count_range=(8, 18),
+                        window_count_range=(1, 5))
+#: ScanNet scenes are single, smaller rooms, scanned hand-held.
+SCANNET_ROOMS = RoomConfig(furniture_count_range=(4, 10))
+_MP3D = dict(room=MP3D_ROOMS, min_area_fraction=0.003, camera_margin_m=0.8, overlap_decay=0.25)
+
+
+def _mp3d(name: str, **changes) -> SyntheticPreset:
+    return SyntheticPreset(name=name, **{**_MP3D, **changes})
+
+
+def _scannet(name: str, **changes) -> SyntheticPreset:
+    base = dict(cameras=CAMERA_PRESETS["scannet"], initial=RegressionInit.preset("scannet"),
+                classifier=TemplateInit.preset("scannet"), room=SCANNET_ROOMS, min_area_fraction=0.003,
+                camera_margin_m=0.6, overlap_decay=0.3)
+    base.update(changes)
+    return SyntheticPreset(name=name, **base)
+
+
+def _realistic_detection() -> DetectionModel:
+    return dataclasses.replace(DetectionModel.preset("0.1m-5deg"), miss_rate=0.15, spurious_rate=2.0)
+
+
+#: The realistic presets' appearance and matcher: similar paint shares most of a code (group_share
+#: 0.8) and views disagree strongly (view_noise 2.9), and the dustbin is cheap enough (-2) that the
+#: matcher rather guesses than abstains; together they give about 50 % precision and 50 % recall.
+_REALISTIC_APPEARANCE = AppearanceModel(group_share=0.8, view_noise=2.9)
+_REALISTIC_MATCHER = SinkhornMatcher(dustbin=-2.0)
+
+
+#: The named presets. Test sets are ``mp3d-like`` and ``scannet-like`` (oracle matching among exact
+#: detections); ``*-noise-*`` are the paper's plane-noise ablation levels with oracle matching;
+#: ``*-realistic`` has detection noise, misses, spurious planes and the Sinkhorn matcher.
+PRESETS: dict[str, SyntheticPreset] = {}
+
+
+def _register_presets() -> None:
+    for family, make in (("mp3d", _mp3d), ("scannet", _scannet)):
+        PRESETS[f"{family}-like"] = make(f"{family}-like")
+        for level in ("0.1m-5deg", "0.2m-10deg", "0.3m-15deg"):
+            PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level))
+        PRESETS[f"{family}-realistic"] = make(f"{family}-realistic", detection=_realistic_detection(),
+                                              appearance=_REALISTIC_APPEARANCE, matcher=_REALISTIC_MATCHER)
+        PRESETS[f"{family}-train"] = make(f"{family}-train", pairs_per_room=8)
+
+
+_register_presets()
+
+
+def get_preset(name: str) -> SyntheticPreset:
+    if name not in PRESETS:
+        raise ValueError(f"preset: no preset called {name!r}; available: {', '.join(sorted(PRESETS))}")
+    return PRESETS[name]
+
+
+def preset_meta(preset: SyntheticPreset, seed: int, n: int) -> dict:
+    """JSON-serialisable description of a generated set (stored in its file)."""
+    return {"preset": preset.name, "seed": int(seed), "n": int(n), "planegeom": _version.__version__,
+            "config": json.loads(json.dumps(dataclasses.asdict(preset), default=repr))}
+
+
+def _rng(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), *map(int, key)]))
+
+
+class _RoomCache:
+    """The last room and its renderer (consecutive pairs of a room reuse them)."""
+
+    def __init__(self):
+        self.key = None
+        self.value = None
+
+    def get(self, preset: SyntheticPreset, seed: int, room: int, attempt: int):
+        key = (id(preset.room), seed, room, attempt)
+        if key != self.key:
+            from .render import SceneRenderer
+
+            scene = generate_scene(_rng(seed, room, attempt, _ROOM), preset.room)
+            self.key, self.value = key, (scene, SceneRenderer(scene))
+        return self.value
+
+
+def _render_pairs(renderer, w1: Pose, w2: Pose, size):
+    both = Pose._unchecked(np.concatenate([w1.R, w2.R]), np.concatenate([w1.t, w2.t]))
+    ids, depth = renderer.render(both, MP3D_K, size=size)
+    m = len(w1)
+    return ids[:m], depth[:m], ids[m:], depth[m:]
+
+
+def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCache):
+    """(scene, renderer, ground truth) of pair ``index``: the first accepted camera pair.
+
+    Each attempt draws one relative pose and tries it at ``placements`` random camera-1 placements,
+    so that a large but plausible motion is rejected only when no placement in the room fits it.
+    Candidates are screened on a coarse render (``_SCREEN_SIZE``); a candidate that passes is rendered
+    at the preset's resolution and checked again there, so the stored pair meets every criterion.
+    """
+    K_low = scaled_intrinsics(MP3D_K, preset.resolution)
+    K_screen = scaled_intrinsics(MP3D_K, _SCREEN_SIZE)
+    room = index // preset.pairs_per_room
+    rng = _rng(seed, index, _CAMERAS)
+    lo, hi = preset.overlap_range
+
+    def passes(gt) -> bool:
+        return lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches
+
+    for redraw in range(1000):
+        scene, renderer = cache.get(preset, seed, room, redraw)
+        for _ in range(preset.max_attempts):
+            rel, _, _ = sample_relative_pose(rng, preset.cameras)
+            w1 = sample_first_cameras(rng, scene, preset.cameras, preset.placements, margin=preset.camera_margin_m)
+            if len(w1) == 0:
+                continue
+            w2 = w1.compose(rel.inverse())
+            free = scene.free_space(w2.t, margin=preset.camera_margin_m)
+            w1, w2 = Pose._unchecked(w1.R[free], w1.t[free]), Pose._unchecked(w2.R[free], w2.t[free])
+            for k0 in range(0, len(w1), _RENDER_BATCH):
+                chunk = slice(k0, k0 + _RENDER_BATCH)
+                a, b = Pose._unchecked(w1.R[chunk], w1.t[chunk]), Pose._unchecked(w2.R[chunk], w2.t[chunk])
+                coarse = _render_pairs(renderer, a, b, _SCREEN_SIZE)
+                for k in range(len(a)):
+                    ak, bk = Pose._unchecked(a.R[k], a.t[k]), Pose._unchecked(b.R[k], b.t[k])
+                    screen = pair_ground_truth(scene, ak, bk, *(x[k] for x in coarse), K_screen,
+                                               min_area_fraction=preset.min_area_fraction)
+                    if not passes(screen):
+                        continue
+                    if preset.overlap_decay is not None and rng.random() >= np.exp(-screen.overlap / preset.overlap_decay):
+                        continue
+                    fine = _render_pairs(renderer, Pose._unchecked(a.R[k:k + 1], a.t[k:k + 1]),
+                                         Pose._unchecked(b.R[k:k + 1], b.t[k:k + 1]), preset.resolution)
+                    gt = pair_ground_truth(scene, ak, bk, *(x[0] for x in fine), K_low,
+                                           min_area_fraction=preset.min_area_fraction)
+                    if passes(gt):
+                        return scene, renderer, gt
+    raise RuntimeError(f"pair {index}: no acceptable camera pair in 1000 rooms; the preset's knobs exclude every pair")
+
+
+def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _RoomCache | None = None) -> PairItem:
+    """Pair ``index`` of the set (preset, seed): the problem and its ground truth."""
+    cache = _RoomCache() if cache is None else cache
+    scene, renderer, gt = _find_cameras(preset, seed, index, cache)
+    image1 = image2 = None
+    gt_planes = (gt.planes1, gt.planes2)
+    if preset.rgb:
+        image1 = renderer.render_rgb(gt.world_from_cam1, MP3D_K)
+        image2 = renderer.render_rgb(gt.world_from_cam2, MP3D_K)
+        both = Pose(np.stack([gt.world_from_cam1.R, gt.world_from_cam2.R]), np.stack([gt.world_from_cam1.t, gt.world_from_cam2.t]))
+        ids, _ = renderer.render(both, MP3D_K, size=(640, 480))
+        gt_planes = tuple(PlaneSet(ps.normals, ps.offsets, masks=ids[v][None] == idv[:, None, None])
+                          for v, (ps, idv) in enumerate(zip((gt.planes1, gt.planes2), (gt.ids1, gt.ids2))))
+    det1 = preset.detection.detect(gt_planes[0], _rng(seed, index, _DETECT1))
+    det2 = preset.detection.detect(gt_planes[1], _rng(seed, index, _DETECT2))
+    labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
+    emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, index, _APPEARANCE))
+    init = preset.initial.sample(gt.pose, _rng(seed, index, _INITIAL))
+    cls = init if isinstance(preset.initial, TemplateInit) else preset.classifier.sample(gt.pose, _rng(seed, index, _CLASSIFIER))
+    p1 = PlaneSet(det1.planes.normals, det1.planes.offsets, masks=det1.planes.masks, embeddings=emb1)
+    p2 = PlaneSet(det2.planes.normals, det2.planes.offsets, masks=det2.planes.masks, embeddings=emb2)
+    if preset.matcher == "oracle":
+        cand = oracle_matches(det1.source, det2.source, gt.matches)
+    elif isinstance(preset.matcher, CorruptedMatcher):
+        cand = preset.matcher.match(det1.source, det2.source, gt.matches, _rng(seed, index, _MATCHING),
+                                    embeddings1=emb1, embeddings2=emb2)
+    else:
+        cand = preset.matcher.match(p1, p2, init.pose)
+    problem = PairProblem(p1, p2, cand.matches, init.pose, MP3D_K, image1=image1, image2=image2,
+                          match_scores=cand.scores, template_probs=cls.template_probs,
+                          template_set=preset.cameras.templates)
+    truth = GroundTruth(pose=gt.pose, matches=true_matches(det1.source, det2.source, gt.matches),
+                        planes1=gt_planes[0], planes2=gt_planes[1], gt_matches=gt.matches,
+                        source1=det1.source, source2=det2.source, overlap=gt.overlap, rank=gt.rank,
+                        world_from_cam1=gt.world_from_cam1, world_from_cam2=gt.world_from_cam2)
+    return PairItem(problem, truth)
+
+
+def _generate_chunk(args) -> list[PairItem]:
+    preset, seed, indices = args
+    cache = _RoomCache()
+    return [generate_pair(preset, seed, i, cache=cache) for i in indices]
+
+
+def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: int = 1, progress: bool = False,
+             start: int = 0) -> list[PairItem]:
+    """Pairs ``start .. start + n - 1`` of the set (preset, seed); ``workers`` > 1 uses processes
+    (identical output); ``progress`` shows a bar."""
+    preset = get_preset(preset) if isinstance(preset, str) else preset
+    if not isinstance(preset, SyntheticPreset):
+        raise ValueError(f"preset: expected a SyntheticPreset or a preset name, got {type(preset).__name__}")
+    for name, v, low in (("n", n, 0), ("seed", seed, 0), ("workers", workers, 1), ("start", start, 0)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ValueError(f"{name}: expected an integer >= {low}, got {v!r}")
+    from tqdm import tqdm
+
+    indices = list(range(start, start + n))
+    # Chunks follow room boundaries so that a worker reuses each room it draws.
+    step = max(preset.pairs_per_room, 8)
+    chunks = [indices[k:k + step] for k in range(0, n, step)]
+    bar = tqdm(total=n, desc=f"generate {preset.name}", unit="pair", disable=not progress, leave=False)
+    out: list[PairItem] = []
+    try:
+        if workers == 1:
+            cache = _RoomCache()
+            for chunk in chunks:
+                out.extend(generate_pair(preset, seed, i, cache=cache) for i in chunk)
+                bar.update(len(chunk))
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(workers) as pool:
+                for items in pool.imap(_generate_chunk, [(preset, seed, c) for c in chunks]):
+                    out.extend(items)
+                    bar.update(len(items))
+    finally:
+        bar.close()
+    return out
+
+
+def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0) -> Iterator[PairItem]:
+    """An endless stream of pairs ``start, start + 1, ...`` of (preset, seed), for training."""
+    preset = get_preset(preset) if isinstance(preset, str) else preset
+    cache = _RoomCache()
+    i = start
+    while True:
+        yield generate_pair(preset, seed, i, cache=cache)
+        i += 1

@@ -1,0 +1,114 @@
+"""Ground truth of a rendered view pair: visible planes, correspondences, camera-frame planes, overlap.
+
+Convention: world frame z up; cameras OpenCV; ``world_from_cam`` maps camera to world coordinates;
+planes in a camera frame as everywhere (unit n from the camera towards the plane, offset d > 0).
+Pixel (u, v) is the centre of column u, row v (integer coordinates, as SparsePlanes lifts pixels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _checks
+from .planes import PlaneSet, normal_rank
+from .pose import Pose
+
+__all__ = ["scaled_intrinsics", "visible_planes", "image_overlap", "PairGroundTruth",
+           "pair_ground_truth", "pixel_rays"]
+
+
+def scaled_intrinsics(K, size, base_size=(640, 480)) -> np.ndarray:
+    """K (3, 3) of a ``base_size`` = (W, H) image rescaled to ``size`` = (W', H'): the same field of view,
+    pixel centres mapped by u' = (u + 0.5)·W'/W − 0.5."""
+    K = _checks.as_float(K, "K", trailing=(3, 3))
+    sx, sy = size[0] / base_size[0], size[1] / base_size[1]
+    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return S @ K
+
+
+def pixel_rays(K, size) -> np.ndarray:
+    """(H, W, 3) rays K⁻¹ [u, v, 1] of every pixel centre (z = 1, so depth scales them to points)."""
+    W, H = size
+    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+
+
+def visible_planes(plane_id: np.ndarray, min_area_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ids, area fractions) of the plane ids covering at least ``min_area_fraction`` of the image,
+    ids ascending; plane_id (H, W) int with -1 for no plane."""
+    ids, counts = np.unique(plane_id[plane_id >= 0], return_counts=True)
+    frac = counts / plane_id.size
+    keep = frac >= min_area_fraction
+    return ids[keep], frac[keep]
+
+
+def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0.03, abs_tol: float = 0.02) -> float:
+    """Share of image 1's pixels whose surface point is seen in image 2, averaged with the reverse.
+
+    depth1, depth2: (H, W) z-depths (inf where nothing was hit); K: (3, 3) intrinsics of these images.
+    A point is seen when it projects inside image 2 in front of the camera and its depth agrees with
+    image 2's depth there within ``rel_tol``·z + ``abs_tol`` (not occluded).
+    """
+    H, W = depth1.shape
+    rays = pixel_rays(K, (W, H))
+
+    def one_way(dA, dB, pose):
+        ok = np.isfinite(dA)
+        X = rays[ok] * dA[ok][:, None]
+        Y = X @ pose.R.T + pose.t
+        z = Y[:, 2]
+        front = z > 1e-6
+        uvw = Y[front] @ K.T
+        u = np.rint(uvw[:, 0] / uvw[:, 2]).astype(np.int64)
+        v = np.rint(uvw[:, 1] / uvw[:, 2]).astype(np.int64)
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        zb = dB[v[inside], u[inside]]
+        zf = z[front][inside]
+        seen = np.abs(zb - zf) <= rel_tol * zf + abs_tol
+        return seen.sum() / dA.size
+
+    return 0.5 * (one_way(depth1, depth2, cam2_from_cam1) + one_way(depth2, depth1, cam2_from_cam1.inverse()))
+
+
+@dataclass(frozen=True, eq=False)
+class PairGroundTruth:
+    """Ground truth of one view pair.
+
+    pose: ``cam2_from_cam1``; world_from_cam1, world_from_cam2: the cameras; ids1, ids2: (M1,), (M2,)
+    scene plane instances visible in each view (ascending); planes1, planes2: their camera-frame
+    planes with (M, H, W) masks at render resolution; matches: (K, 2) indices into (ids1, ids2) of the
+    same instance; overlap: ``image_overlap``; rank: ``normal_rank`` of the matched view-1 normals.
+    """
+
+    pose: Pose
+    world_from_cam1: Pose
+    world_from_cam2: Pose
+    ids1: np.ndarray
+    ids2: np.ndarray
+    planes1: PlaneSet
+    planes2: PlaneSet
+    matches: np.ndarray
+    overlap: float
+    rank: int
+
+
+def pair_ground_truth(scene, world_from_cam1: Pose, world_from_cam2: Pose, plane_id1, depth1, plane_id2, depth2, K, *,
+                      min_area_fraction: float) -> PairGroundTruth:
+    """Assemble a ``PairGroundTruth`` from the two rendered views of ``scene`` (a ``planegeom.scenes.Scene``;
+    plane ids and depths at one resolution, K the intrinsics of that resolution)."""
+    pose = world_from_cam2.inverse().compose(world_from_cam1)
+    views = []
+    for w, pid in ((world_from_cam1, plane_id1), (world_from_cam2, plane_id2)):
+        ids, _ = visible_planes(pid, min_area_fraction)
+        n, d = scene.planes_in_camera(w)
+        n, d = n[ids], d[ids]
+        masks = pid[None] == ids[:, None, None]
+        views.append((ids, PlaneSet(n, d, masks=masks)))
+    (ids1, ps1), (ids2, ps2) = views
+    common = np.intersect1d(ids1, ids2)
+    matches = np.stack([np.searchsorted(ids1, common), np.searchsorted(ids2, common)], 1).astype(np.int64)
+    rank = int(normal_rank(ps1.normals[matches[:, 0]])) if len(common) else 0
+    overlap = image_overlap(depth1, depth2, pose, K)
+    return PairGroundTruth(pose, world_from_cam1, world_from_cam2, ids1, ids2, ps1, ps2, matches, overlap, rank)

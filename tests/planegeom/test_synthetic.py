@@ -1,0 +1,160 @@
+"""The synthetic benchmark: exact ground truth, determinism (serial and parallel), presets, the file format."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planegeom import load_dataset, warp_planes
+from planegeom.dataset import save_dataset
+from planegeom.problem import MP3D_K
+from planegeom.synthetic import PRESETS, generate, generate_pair, get_preset, preset_meta, stream
+from planegeom.views import pixel_rays, scaled_intrinsics
+
+pytest.importorskip("open3d")
+
+
+@pytest.fixture(scope="module")
+def realistic_items():
+    return generate("mp3d-realistic", 4, seed=3)
+
+
+@pytest.fixture(scope="module")
+def like_items():
+    return generate("mp3d-like", 4, seed=1)
+
+
+def test_depth_of_every_pixel_lies_on_its_plane():
+    preset = get_preset("mp3d-like")
+    item = generate_pair(preset, 0, 2)
+    from planegeom.synthetic import _RoomCache, _find_cameras
+
+    scene, renderer, gt = _find_cameras(preset, 0, 2, _RoomCache())
+    from planegeom import Pose
+
+    size = preset.resolution
+    rays = pixel_rays(scaled_intrinsics(MP3D_K, size), size)
+    for w in (gt.world_from_cam1, gt.world_from_cam2):
+        ids, depth = renderer.render(w, MP3D_K, size=size)
+        n, d = scene.planes_in_camera(w)
+        hit = ids >= 0
+        X = rays[hit] * depth[hit][:, None]
+        residual = np.einsum("ij,ij->i", X, n[ids[hit]]) - d[ids[hit]]
+        assert hit.mean() > 0.9 and np.abs(residual).max() < 1e-6
+    assert isinstance(item.gt.pose, Pose)
+
+
+@pytest.mark.parametrize("fixture", ["like_items", "realistic_items"])
+def test_ground_truth_correspondences_transfer_with_the_pose(fixture, request):
+    for item in request.getfixturevalue(fixture):
+        gt = item.gt
+        i, j = gt.gt_matches.T
+        n, d = warp_planes(gt.planes1.normals[i], gt.planes1.offsets[i], gt.pose.R, gt.pose.t)
+        np.testing.assert_allclose(n, gt.planes2.normals[j], atol=1e-9)
+        np.testing.assert_allclose(d, gt.planes2.offsets[j], atol=1e-9)
+        assert 0.005 <= gt.overlap <= 0.70 and len(i) >= 1
+
+
+def test_oracle_presets_match_exactly(like_items):
+    for item in like_items:
+        p, gt = item.problem, item.gt
+        assert np.array_equal(np.sort(p.matches, axis=0), np.sort(gt.matches, axis=0))
+        n1, d1, n2, d2 = p.correspondences()
+        n, d = warp_planes(n1, d1, gt.pose.R, gt.pose.t)
+        np.testing.assert_allclose(n, n2, atol=1e-9)
+        np.testing.assert_allclose(d, d2, atol=1e-9)
+        assert p.planes1.embeddings.shape[1] == 256 and p.template_probs is not None
+
+
+def test_mp3d_pairs_are_upright(like_items):
+    from planegeom.problem import MP3D_UP_AXIS
+
+    for item in like_items:
+        np.testing.assert_allclose(item.gt.pose.R @ np.array(MP3D_UP_AXIS), MP3D_UP_AXIS, atol=1e-9)
+        assert abs(item.gt.pose.t @ np.array(MP3D_UP_AXIS)) < 1e-9
+
+
+def test_same_seed_same_bytes_serial_or_parallel(tmp_path):
+    serial = generate("scannet-realistic", 3, seed=5)
+    parallel = generate("scannet-realistic", 3, seed=5, workers=2)
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    meta = preset_meta(get_preset("scannet-realistic"), 5, 3)
+    save_dataset(a, serial, meta)
+    save_dataset(b, parallel, meta)
+    za, zb = np.load(a), np.load(b)
+    assert za.files == zb.files
+    for k in za.files:
+        assert za[k].tobytes() == zb[k].tobytes(), k
+    # a later start index gives the same pair as the full run
+    assert generate("scannet-realistic", 1, seed=5, start=2)[0].gt.pose.R.tobytes() == serial[2].gt.pose.R.tobytes()
+    other = generate("scannet-realistic", 1, seed=6)[0]
+    assert other.gt.pose.R.tobytes() != serial[0].gt.pose.R.tobytes()
+
+
+def test_file_round_trip(tmp_path, realistic_items):
+    path = tmp_path / "set.npz"
+    save_dataset(path, realistic_items, preset_meta(get_preset("mp3d-realistic"), 3, 4))
+    ds = load_dataset(path)
+    assert len(ds) == 4 and ds.meta["preset"] == "mp3d-realistic" and ds.meta["seed"] == 3
+    for a, b in zip(realistic_items, ds):
+        for x, y in ((a.problem.planes1, b.problem.planes1), (a.gt.planes2, b.gt.planes2)):
+            assert np.array_equal(x.normals, y.normals) and np.array_equal(x.offsets, y.offsets)
+            assert np.array_equal(x.masks, y.masks)
+        assert np.array_equal(a.problem.planes2.embeddings, b.problem.planes2.embeddings)
+        assert np.array_equal(a.problem.matches, b.problem.matches)
+        assert np.array_equal(a.problem.match_scores, b.problem.match_scores)
+        assert np.array_equal(a.problem.initial.R, b.problem.initial.R)
+        assert np.array_equal(a.gt.matches, b.gt.matches) and np.array_equal(a.gt.source1, b.gt.source1)
+        assert a.gt.rank == b.gt.rank and a.gt.overlap == b.gt.overlap
+        for p, q in zip(a.problem.template_probs, b.problem.template_probs):
+            assert np.array_equal(p, q)
+    assert np.array_equal(ds.ground_truth_poses().t, np.stack([it.gt.pose.t for it in realistic_items]))
+
+
+def test_rgb_preset_renders_images_and_full_resolution_masks():
+    preset = get_preset("mp3d-like").replace(rgb=True)
+    item = generate(preset, 1, seed=0)[0]
+    assert item.problem.image1.shape == (480, 640, 3) and item.problem.image1.dtype == np.uint8
+    assert item.problem.planes1.masks.shape[1:] == (480, 640) and item.gt.planes2.masks.shape[1:] == (480, 640)
+
+
+def test_stream_continues_the_set():
+    s = stream("mp3d-train", seed=2)
+    first = [next(s) for _ in range(2)]
+    again = generate("mp3d-train", 2, seed=2)
+    assert first[1].gt.pose.t.tobytes() == again[1].gt.pose.t.tobytes()
+
+
+def test_presets_are_named_and_listed():
+    for name in ("mp3d-like", "scannet-like", "mp3d-realistic", "scannet-realistic", "mp3d-noise-0.1m-5deg",
+                 "mp3d-noise-0.3m-15deg", "mp3d-train"):
+        assert PRESETS[name].name == name
+    with pytest.raises(ValueError, match="preset"):
+        get_preset("nyu-like")
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"resolution": (100, 100)}, "resolution"), ({"min_area_fraction": 0.0}, "min_area_fraction"),
+    ({"overlap_range": (0.5, 0.2)}, "overlap_range"), ({"matcher": "magic"}, "matcher"),
+    ({"placements": 0}, "placements"), ({"overlap_decay": -1.0}, "overlap_decay"),
+])
+def test_bad_preset_knobs(change, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(get_preset("mp3d-like"), **change)
+
+
+def test_bad_generate_arguments_and_files(tmp_path):
+    with pytest.raises(ValueError, match="n"):
+        generate("mp3d-like", -1)
+    with pytest.raises(ValueError, match="workers"):
+        generate("mp3d-like", 1, workers=0)
+    with pytest.raises(ValueError, match="no such file"):
+        load_dataset(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_dataset(bad)
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match="format"):
+        load_dataset(other)

@@ -1,0 +1,78 @@
+"""Ground truth of rendered pairs: camera-frame planes, visibility, correspondences, overlap."""
+
+import numpy as np
+import pytest
+
+from planegeom import Pose, warp_planes
+from planegeom.problem import MP3D_K
+from planegeom.views import image_overlap, pair_ground_truth, pixel_rays, scaled_intrinsics, visible_planes
+from tests.image_pairs import _BOX_NORMALS, _BOX_OFFSETS, box_room_pair, world_from_camera
+
+
+class _BoxScene:
+    """The exact box room of ``tests.image_pairs`` with the ``Scene.planes_in_camera`` convention
+    (world normals point into the room: n · X > offset inside)."""
+
+    def planes_in_camera(self, world_from_cam):
+        return -_BOX_NORMALS @ world_from_cam.R, _BOX_NORMALS @ world_from_cam.t - _BOX_OFFSETS
+
+
+def test_scaled_intrinsics_keep_the_field_of_view():
+    K = scaled_intrinsics(MP3D_K, (160, 120))
+    # The image borders (pixel edges) map to the same rays.
+    for (u, v), (u4, v4) in (((-0.5, -0.5), (-0.5, -0.5)), ((159.5, 119.5), (639.5, 479.5))):
+        np.testing.assert_allclose(np.linalg.solve(K, [u, v, 1.0]), np.linalg.solve(MP3D_K, [u4, v4, 1.0]), atol=1e-12)
+    np.testing.assert_allclose(scaled_intrinsics(MP3D_K, (640, 480)), MP3D_K)
+
+
+_BOX_SCENE = _BoxScene()
+
+
+def test_pair_ground_truth_planes_match_the_exact_depth():
+    size = (160, 120)
+    pair = box_room_pair(0, size=size)
+    w1 = world_from_camera([-1.2, -1.0, 1.5], 40.0)
+    gt = pair_ground_truth(_BOX_SCENE, w1, w1, pair.plane_id1, pair.depth1, pair.plane_id1, pair.depth1,
+                           scaled_intrinsics(MP3D_K, size), min_area_fraction=0.01)
+    X = pixel_rays(scaled_intrinsics(MP3D_K, size), size) * pair.depth1[..., None]
+    for k, mask in enumerate(gt.planes1.masks):
+        assert gt.planes1.offsets[k] > 0
+        np.testing.assert_allclose(X[mask] @ gt.planes1.normals[k], gt.planes1.offsets[k], atol=1e-9)
+    assert gt.overlap == pytest.approx(1.0)
+
+
+def test_pair_ground_truth_transfers_with_the_pose():
+    size = (160, 120)
+    pair = box_room_pair(1, size=size)
+    w1 = world_from_camera([-1.2, -1.0, 1.5], 40.0)
+    w2 = world_from_camera(np.array([-1.2, -1.0, 1.5]) + [0.6, 0.4, 0.0], 20.0)
+    gt = pair_ground_truth(_BOX_SCENE, w1, w2, pair.plane_id1, pair.depth1, pair.plane_id2, pair.depth2,
+                           scaled_intrinsics(MP3D_K, size), min_area_fraction=0.01)
+    np.testing.assert_allclose(gt.pose.R, pair.gt.R, atol=1e-12)
+    i, j = gt.matches.T
+    n, d = warp_planes(gt.planes1.normals[i], gt.planes1.offsets[i], gt.pose.R, gt.pose.t)
+    np.testing.assert_allclose(n, gt.planes2.normals[j], atol=1e-9)
+    np.testing.assert_allclose(d, gt.planes2.offsets[j], atol=1e-9)
+    assert np.array_equal(gt.ids1[i], gt.ids2[j]) and len(i) >= 2
+    assert gt.planes1.masks.shape == (len(gt.ids1), 120, 160)
+    assert 0.05 < gt.overlap < 0.95
+    assert gt.rank == 3
+
+
+def test_overlap_extremes():
+    pair = box_room_pair(0, size=(160, 120))
+    K = scaled_intrinsics(MP3D_K, (160, 120))
+    assert image_overlap(pair.depth1, pair.depth1, Pose.identity(), K) == pytest.approx(1.0)
+    # A camera turned around sees nothing of the first view.
+    back = box_room_pair(0, size=(160, 120), yaw2_deg=180.0, baseline=(0.0, 0.0, 0.0))
+    assert image_overlap(back.depth1, back.depth2, back.gt, K) < 0.01
+
+
+def test_visible_planes_threshold():
+    pid = np.full((10, 10), -1)
+    pid[:5] = 3
+    pid[5, :2] = 7
+    ids, frac = visible_planes(pid, 0.05)
+    assert ids.tolist() == [3] and frac.tolist() == [0.5]
+    ids, _ = visible_planes(pid, 0.01)
+    assert ids.tolist() == [3, 7]
