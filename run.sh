@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up (or reuse) the project's virtual environment in .venv, then run one job:
-#   ./run.sh main    the main job (demo of the core on random plane sets, printed as a table)
+#   ./run.sh main    the main job: every refiner side by side on the mp3d-like subset (planegeom compare)
 #   ./run.sh test    the whole test suite
 #   ./run.sh setup   set-up only
 # Safe to run any number of times: set-up is skipped when nothing it depends on changed.
@@ -84,6 +84,6 @@ ensure_venv
 
 case "$job" in
     setup) ;;
-    main) exec "$VENV/bin/planegeom" demo "$@" ;;
+    main) exec "$VENV/bin/planegeom" compare "$@" ;;
     test) exec "$VENV/bin/python" -m pytest "$@" ;;
 esac

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planegeom import _checks
-from planegeom.keypoints import FeatureCache, SiftOptions, image_matches, require_images
+from planegeom.keypoints import FeatureCache, SiftOptions, check_matching_options, image_matches, require_images
 from planegeom.pose import Pose
 from planegeom.problem import RefineResult
-from planegeom.refiners import Refiner
+from planegeom.refiners.image import ImageRefiner
 from planegeom.rotations import project_to_so3
 
 __all__ = ["Sift5ptOptions", "Sift5ptRefiner", "essential_pose"]
@@ -42,19 +42,7 @@ class Sift5ptOptions:
     min_inliers: int = 15
 
     def __post_init__(self):
-        if not isinstance(self.sift, SiftOptions):
-            raise ValueError(f"sift: expected SiftOptions, got {type(self.sift).__name__}")
-        r = _checks.finite_scalar(self.ratio, "ratio", positive_only=True)
-        if r > 1:
-            raise ValueError(f"ratio: expected a value in (0, 1], got {r}")
-        _checks.finite_scalar(self.ransac_threshold_px, "ransac_threshold_px", positive_only=True)
-        c = _checks.finite_scalar(self.ransac_confidence, "ransac_confidence", positive_only=True)
-        if c >= 1:
-            raise ValueError(f"ransac_confidence: expected a value in (0, 1), got {c}")
-        for name, low in (("ransac_max_iters", 1), ("min_inliers", 5)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-                raise ValueError(f"{name}: expected an integer >= {low}, got {v!r}")
+        check_matching_options(self, min_inliers=5, model="an essential matrix")
 
 
 def essential_pose(points1, points2, K, options: Sift5ptOptions = Sift5ptOptions()):
@@ -85,7 +73,7 @@ def essential_pose(points1, points2, K, options: Sift5ptOptions = Sift5ptOptions
     return project_to_so3(R), t / np.linalg.norm(t), pose_mask.ravel() > 0
 
 
-class Sift5ptRefiner(Refiner):
+class Sift5ptRefiner(ImageRefiner):
     """sift-5pt: whole-image SIFT matches, 5-point MAGSAC++, translation scaled to the initial length.
 
     Needs image1 and image2 (ValueError naming the missing one), not the planes. Status "ok", or
@@ -97,22 +85,11 @@ class Sift5ptRefiner(Refiner):
     Options = Sift5ptOptions
     requires = frozenset({"images"})
 
-    def __init__(self, options=None, *, cache: FeatureCache | None = None):
-        super().__init__(options)
-        if cache is not None and not isinstance(cache, FeatureCache):
-            raise ValueError(f"cache: expected a FeatureCache or None, got {type(cache).__name__}")
-        self.cache = cache
-
-    def _solve(self, problems):
-        cache = self.cache if self.cache is not None else FeatureCache()
-        out = []
-        for p in problems:
-            image1, image2 = require_images(p, self.name)
-            points1, points2 = image_matches(image1, image2, self.options.sift, self.options.ratio, cache)
-            est = essential_pose(points1, points2, p.K, self.options)
-            if est is None:
-                out.append(RefineResult(Pose._unchecked(np.eye(3), p.initial.t), status="failed"))
-                continue
-            R, t_unit, _ = est
-            out.append(RefineResult(Pose._unchecked(R, t_unit * np.linalg.norm(p.initial.t)), status="ok"))
-        return out
+    def _solve_one(self, p, cache: FeatureCache) -> RefineResult:
+        image1, image2 = require_images(p, self.name)
+        points1, points2 = image_matches(image1, image2, self.options.sift, self.options.ratio, cache)
+        est = essential_pose(points1, points2, p.K, self.options)
+        if est is None:
+            return RefineResult(Pose._unchecked(np.eye(3), p.initial.t), status="failed")
+        R, t_unit, _ = est
+        return RefineResult(Pose._unchecked(R, t_unit * np.linalg.norm(p.initial.t)), status="ok")

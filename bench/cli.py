@@ -7,6 +7,7 @@ import sys
 
 import planegeom
 
+from .compare import CompareConfig
 from .demo import DemoConfig
 
 
@@ -33,6 +34,17 @@ def _microbench(args) -> int:
 
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)
+    return 0
+
+
+def _compare(args) -> int:
+    from .compare import format_compare, run_compare
+
+    config = CompareConfig(preset=args.preset, pairs=100 if args.subset else args.pairs, seed=args.seed,
+                           rgb=not args.no_images, slow_pairs=args.slow_pairs,
+                           methods=tuple(args.methods) if args.methods else None, data=args.data, workers=args.workers)
+    items, runs, seconds = run_compare(config, progress=not args.quiet)
+    print(format_compare(config, items, runs, seconds))
     return 0
 
 
@@ -65,6 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--offset-noise", type=float, default=d.problems.offset_noise_m, help="plane offset noise, metres")
     demo.add_argument("--seed", type=int, default=d.seed)
     demo.set_defaults(func=_demo)
+
+    cmp_ = sub.add_parser("compare", help="every registered refiner side by side on a synthetic set (the main job)")
+    cmp_.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synthetic.PRESETS)")
+    cmp_.add_argument("--pairs", type=_positive_int, default=100)
+    cmp_.add_argument("--subset", action="store_true", help="the first 100 pairs (the default size)")
+    cmp_.add_argument("--seed", type=int, default=0)
+    cmp_.add_argument("--data", help="read the pairs from this file (planegeom generate --out) instead")
+    cmp_.add_argument("--no-images", action="store_true", help="no 640 x 480 images (pixel-based refiners are skipped)")
+    cmp_.add_argument("--slow-pairs", type=_positive_int, default=CompareConfig.slow_pairs, help="pairs for the slow SparsePlanes replicas")
+    cmp_.add_argument("--methods", nargs="+", help="refiner names (default: all registered)")
+    cmp_.add_argument("--workers", type=_positive_int, default=1, help="processes generating the set")
+    cmp_.add_argument("--quiet", action="store_true", help="no progress lines")
+    cmp_.set_defaults(func=_compare)
 
     gen = sub.add_parser("generate", help="generate a synthetic pair set (npz) and report its statistics")
     gen.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synthetic.PRESETS)")

@@ -112,7 +112,7 @@ def targets_for(family: str, *, realistic: bool = False) -> dict[str, Target]:
         "initial.rot_median_deg": _within("initial rotation median (deg)", rm, 0.1),
         "initial.trans_mean_m": _within("initial translation mean (m)", tmean, 0.1),
         "initial.rot_mean_deg": _within("initial rotation mean (deg)", rmean, 0.1),
-        "overlap_mean_pct": Target("mean overlap (%)", "10-35", 10.0, 35.0),
+        "overlap_mean_pct": Target("overlap mean (%)", "10-35", 10.0, 35.0),
     }
     if family == "mp3d":
         out.update({

@@ -24,7 +24,8 @@ from . import _checks
 from .problem import PairProblem
 
 __all__ = ["SiftOptions", "SiftFeatures", "FeatureCache", "sift_features", "ratio_matches", "points_in_mask",
-           "PlaneMatchOptions", "PlaneMatch", "plane_matches", "image_matches", "require_images", "require_masks"]
+           "PlaneMatchOptions", "PlaneMatch", "plane_matches", "image_matches", "require_images", "require_masks",
+           "check_matching_options"]
 
 
 def _positive_int(value, name: str, *, allow_zero: bool = False) -> int:
@@ -180,19 +181,26 @@ class PlaneMatchOptions:
     min_inliers: int = 12
 
     def __post_init__(self):
-        if not isinstance(self.sift, SiftOptions):
-            raise ValueError(f"sift: expected SiftOptions, got {type(self.sift).__name__}")
-        r = _checks.finite_scalar(self.ratio, "ratio", positive_only=True)
-        if r > 1:
-            raise ValueError(f"ratio: expected a value in (0, 1], got {r}")
         _positive_int(self.mask_erosion_px, "mask_erosion_px", allow_zero=True)
-        _checks.finite_scalar(self.ransac_threshold_px, "ransac_threshold_px", positive_only=True)
-        c = _checks.finite_scalar(self.ransac_confidence, "ransac_confidence", positive_only=True)
-        if c >= 1:
-            raise ValueError(f"ransac_confidence: expected a value in (0, 1), got {c}")
-        _positive_int(self.ransac_max_iters, "ransac_max_iters")
-        if _positive_int(self.min_inliers, "min_inliers") < 4:
-            raise ValueError(f"min_inliers: a homography needs at least 4 matches, got {self.min_inliers}")
+        check_matching_options(self, min_inliers=4, model="a homography")
+
+
+def check_matching_options(options, *, min_inliers: int, model: str) -> None:
+    """Validate the shared fields of a keypoint-matching options dataclass: ``sift`` (SiftOptions),
+    ``ratio`` in (0, 1], ``ransac_threshold_px`` > 0, ``ransac_confidence`` in (0, 1),
+    ``ransac_max_iters`` >= 1 and ``min_inliers`` >= the least number of matches ``model`` needs."""
+    if not isinstance(options.sift, SiftOptions):
+        raise ValueError(f"sift: expected SiftOptions, got {type(options.sift).__name__}")
+    r = _checks.finite_scalar(options.ratio, "ratio", positive_only=True)
+    if r > 1:
+        raise ValueError(f"ratio: expected a value in (0, 1], got {r}")
+    _checks.finite_scalar(options.ransac_threshold_px, "ransac_threshold_px", positive_only=True)
+    c = _checks.finite_scalar(options.ransac_confidence, "ransac_confidence", positive_only=True)
+    if c >= 1:
+        raise ValueError(f"ransac_confidence: expected a value in (0, 1), got {c}")
+    _positive_int(options.ransac_max_iters, "ransac_max_iters")
+    if _positive_int(options.min_inliers, "min_inliers") < min_inliers:
+        raise ValueError(f"min_inliers: {model} needs at least {min_inliers} matches, got {options.min_inliers}")
 
 
 @dataclass(frozen=True, eq=False)

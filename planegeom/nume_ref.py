@@ -165,6 +165,19 @@ def grouped_huber(z: np.ndarray, group: int = 3) -> np.ndarray:
     return out
 
 
+def _one_problem(R0, t0, n1, d1, n2, d2):
+    """Validated inputs of one problem: R0 (3, 3), t0 (3,), n1, n2 (M, 3), d1, d2 (M,)."""
+    R0 = _checks.rotations(R0, "R0")
+    t0 = _checks.as_float(t0, "t0", trailing=(3,))
+    if R0.shape != (3, 3) or t0.shape != (3,):
+        raise ValueError(f"R0, t0: expected one pose, (3, 3) and (3,), got {R0.shape} and {t0.shape}")
+    planes, _ = _checks.correspondences(None, n1=n1, d1=d1, n2=n2, d2=d2)
+    n1, d1, n2, d2 = (planes[k] for k in ("n1", "d1", "n2", "d2"))
+    if n1.ndim != 2:
+        raise ValueError(f"n1: expected one problem's normals (M, 3), got {n1.shape}")
+    return R0, t0, n1, d1, n2, d2
+
+
 def nume_ref(R0, t0, n1, d1, n2, d2, options: NumeRefOptions = NumeRefOptions()) -> NumeRefResult:
     """Refine one pose by robust least squares on plane correspondences (Nume-Ref-II).
 
@@ -175,14 +188,7 @@ def nume_ref(R0, t0, n1, d1, n2, d2, options: NumeRefOptions = NumeRefOptions())
     """
     if not isinstance(options, NumeRefOptions):
         raise ValueError(f"options: expected NumeRefOptions, got {type(options).__name__}")
-    R0 = _checks.rotations(R0, "R0")
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
-    if R0.shape != (3, 3) or t0.shape != (3,):
-        raise ValueError(f"R0, t0: expected one pose, (3, 3) and (3,), got {R0.shape} and {t0.shape}")
-    planes, _ = _checks.correspondences(None, n1=n1, d1=d1, n2=n2, d2=d2)
-    n1, d1, n2, d2 = (planes[k] for k in ("n1", "d1", "n2", "d2"))
-    if n1.ndim != 2:
-        raise ValueError(f"n1: expected one problem's normals (M, 3), got {n1.shape}")
+    R0, t0, n1, d1, n2, d2 = _one_problem(R0, t0, n1, d1, n2, d2)
     if len(d1) == 0:
         return NumeRefResult(R0.copy(), t0.copy(), 0, 0, -1, 0.0)
     w = options.rot_prior_weight
@@ -364,14 +370,7 @@ def nume_ref_1(R0, t0, n1, d1, n2, d2, K, points1, points2, plane_index,
     """
     if not isinstance(options, NumeRef1Options):
         raise ValueError(f"options: expected NumeRef1Options, got {type(options).__name__}")
-    R0 = _checks.rotations(R0, "R0")
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
-    if R0.shape != (3, 3) or t0.shape != (3,):
-        raise ValueError(f"R0, t0: expected one pose, (3, 3) and (3,), got {R0.shape} and {t0.shape}")
-    planes, _ = _checks.correspondences(None, n1=n1, d1=d1, n2=n2, d2=d2)
-    n1, d1, n2, d2 = (planes[k] for k in ("n1", "d1", "n2", "d2"))
-    if n1.ndim != 2:
-        raise ValueError(f"n1: expected one problem's normals (M, 3), got {n1.shape}")
+    R0, t0, n1, d1, n2, d2 = _one_problem(R0, t0, n1, d1, n2, d2)
     M = len(d1)
     K, p1, p2, idx = _keypoint_inputs(K, points1, points2, plane_index, M)
     if M == 0:

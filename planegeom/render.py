@@ -25,9 +25,9 @@ import numpy as np
 from . import _checks
 from .pose import Pose
 from .scenes import Scene
-from .textures import Texture, lambert_shading, make_texture, plane_axes
+from .textures import Texture, _shading, make_texture, plane_axes
 
-__all__ = ["K_SIZE", "SceneRenderer", "scale_intrinsics", "pixel_centres"]
+__all__ = ["K_SIZE", "SceneRenderer", "pixel_centres", "scale_intrinsics"]
 
 #: (width, height) of the image whose intrinsics every K argument describes.
 K_SIZE = (640, 480)
@@ -154,16 +154,19 @@ class SceneRenderer:
         e1 = np.cross(D, helper)
         e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
         e2 = np.cross(D / length, e1)
-        todo = np.arange(len(C))
-        for angle in np.arange(_TIE_DIRECTIONS) * (2 * np.pi / _TIE_DIRECTIONS):
+        pending = np.ones(len(C), dtype=bool)
+        for k in range(_TIE_DIRECTIONS):
+            # A crack that lets a ray through is closed on every side: misses try every other direction.
+            todo = np.flatnonzero(pending if k % 2 == 0 else pending & (pid >= 0))
             if todo.size == 0:
-                return out_pid, depth
+                continue
+            angle = 2 * np.pi * k / _TIE_DIRECTIONS
             tilt = (np.cos(angle) * e1[todo] + np.sin(angle) * e2[todo]) * (_TIE_TILT * length[todo])
             ids, _ = self._embree(np.concatenate([C[todo], D[todo] + tilt], axis=1).astype(np.float32))
             valid, t = self._resolve(C[todo], D[todo], ids)
             out_pid[todo[valid]], depth[todo[valid]] = ids[valid], t[valid]
-            todo = todo[~valid]
-        todo = todo[pid[todo] >= 0]
+            pending[todo[valid]] = False
+        todo = np.flatnonzero(pending & (pid >= 0))
         start = np.zeros(len(C))
         t_hit = np.asarray(t_hit, dtype=np.float64).copy()
         for _ in range(_MAX_CULLED_LAYERS):
@@ -184,16 +187,17 @@ class SceneRenderer:
         """Plane ids (B, N) int64, z-depths (B, N) float64 and camera-frame rays (B or 1, N, 3) with
         z = 1, for pixels (N, 2) shared by all views or (B, N, 2), seen by the B cameras of ``pose``."""
         R, C = pose.R.reshape(-1, 3, 3), pose.t.reshape(-1, 3)
-        B, P = len(C), self.scene.num_planes
+        B, P, N = len(C), self.scene.num_planes, pixels.shape[-2]
+        if B == 0 or N == 0:
+            return np.full((B, N), -1, dtype=np.int64), np.full((B, N), np.inf), np.zeros((max(B, 1), N, 3))
         fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
         y = (pixels[..., 1] - cy) / fy
         cam = np.stack([(pixels[..., 0] - cx - skew * y) / fx, y, np.ones_like(y)], axis=-1)  # K^-1 [u, v, 1]
-        cam = cam.reshape(-1, pixels.shape[-2], 3)
-        N = cam.shape[1]
+        cam = cam.reshape(-1, N, 3)
         cam32, Rt32 = cam.astype(np.float32), np.swapaxes(R, -1, -2).astype(np.float32)
         pid = np.empty((B, N), dtype=np.int64)
         t_hit = np.empty((B, N), dtype=np.float32)
-        chunk = max(1, _MAX_RAYS_PER_CAST // max(N, 1))
+        chunk = max(1, _MAX_RAYS_PER_CAST // N)
         for lo in range(0, B, chunk):
             hi = min(B, lo + chunk)
             rays = np.empty((hi - lo, N, 6), dtype=np.float32)
@@ -256,6 +260,8 @@ class SceneRenderer:
     # appearance ----------------------------------------------------------------------------------
     def texture(self, plane: int) -> Texture:
         """The texture of plane instance ``plane`` (generated on first use, then cached)."""
+        if isinstance(plane, bool) or not isinstance(plane, (int, np.integer)) or not 0 <= plane < self.scene.num_planes:
+            raise ValueError(f"plane: expected an index in [0, {self.scene.num_planes}), got {plane!r}")
         slot = self._plane_texture[plane]
         if slot not in self._textures:
             pattern, seed, richness = self._texture_keys[slot]
@@ -273,17 +279,21 @@ class SceneRenderer:
         P = self.scene.num_planes
         if pid.size and (pid.min() < 0 or pid.max() >= P):
             raise ValueError(f"plane_id: values must lie in [0, {P}), got [{pid.min()}, {pid.max()}]")
+        return self._paint(X, pid)
+
+    def _paint(self, X: np.ndarray, pid: np.ndarray) -> np.ndarray:
+        """``colours`` without input checks, one plane at a time."""
         out = np.empty((len(pid), 3), dtype=np.uint8)
+        counts = np.bincount(pid, minlength=self.scene.num_planes)
         order = np.argsort(pid, kind="stable")
-        counts = np.bincount(pid, minlength=P)
         ends = np.cumsum(counts)
         normals, light = self.scene.plane_normals, self.scene.light_position
         for p in np.flatnonzero(counts):
             rows = order[ends[p] - counts[p]: ends[p]]
             Xp = X[rows]
-            albedo = self.texture(int(p)).sample(np.stack([Xp @ self._e1[p], Xp @ self._e2[p]], axis=-1))
-            shade = lambert_shading(Xp, normals[p], light)
-            out[rows] = np.clip(albedo * shade[:, None] * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            texels = self.texture(int(p)).texels(Xp @ self._e1[p], Xp @ self._e2[p])
+            level = _shading(Xp, normals[p], light)[:, None] * texels + 0.5    # albedo * shade * 255
+            out[rows] = np.minimum(level, 255.0)
         return out
 
     def render_rgb(self, world_from_cam: Pose, K, size=(640, 480)) -> np.ndarray:
@@ -294,7 +304,9 @@ class SceneRenderer:
             raise ValueError(f"world_from_cam: render_rgb takes one view, got a batch of shape {pose.shape}")
         W, H = _size(size)
         pid, _, points = self.cast_pixels(pose, K, pixel_centres((W, H)).reshape(-1, 2))
+        hit = pid >= 0
+        if hit.all():
+            return self._paint(points, pid).reshape(H, W, 3)
         image = np.zeros((W * H, 3), dtype=np.uint8)
-        hit = np.flatnonzero(pid >= 0)
-        image[hit] = self.colours(points[hit], pid[hit])
+        image[hit] = self._paint(points[hit], pid[hit])
         return image.reshape(H, W, 3)

@@ -24,7 +24,10 @@ Layout of a room (all of it drawn from the rng only, so a seed gives the same by
   reveals, all walls painted alike unless one is an accent wall, the faces of one piece of furniture
   or of pieces of the same material); each surface is plain paint (richness 0) or textured with
   probability ``textured_share`` (half that for ceilings), with a texture pattern of
-  ``planegeom.textures.PATTERNS`` suited to its kind.
+  ``planegeom.textures.PATTERNS`` suited to its kind;
+* mesh: each wall is cut on one grid through its openings' edges, so that neighbouring faces share
+  whole edges (no T-junctions inside a wall), and coincident vertices are welded: float32 ray tests
+  are watertight only along shared edges.
 
 Reference: DESIGN.md, "Synthetic sparse-view data"; the benchmark issue "Synthetic sparse-view scenes
 and benchmark presets calibrated to Matterport3D and ScanNet".
@@ -40,7 +43,7 @@ from . import _checks
 from .pose import Pose
 from .textures import PATTERNS
 
-__all__ = ["PLANE_KINDS", "FURNITURE_KINDS", "RoomConfig", "Scene", "generate_scene"]
+__all__ = ["FURNITURE_KINDS", "PLANE_KINDS", "RoomConfig", "Scene", "generate_scene"]
 
 #: Codes of ``Scene.plane_kind``.
 PLANE_KINDS = ("floor", "ceiling", "wall", "furniture")
@@ -107,8 +110,8 @@ class RoomConfig:
     width_range_m, depth_range_m: room extent along world x and y (2 to 30 m);
     ceiling_height_range_m: 2.2 to 6 m; l_shape_probability: chance of an L-shaped room;
     l_notch_fraction_range: the L's missing corner takes this fraction of the width and of the depth;
-    furniture_count_range: pieces attempted (0 to 20; a piece that finds no free spot in
-    ``_PLACEMENT_TRIES`` draws, or would push the furniture over 35 % of the floor, is left out);
+    furniture_count_range: pieces attempted (0 to 20; a piece that finds no free spot in 30 draws,
+    or would push the furniture over 35 % of the floor, is left out);
     door_count_range: doors attempted (0 to 4, at most one per outer wall, left out when no outer wall
     has room); window_count_range: windows attempted (0 to 12, left out when no wall has room);
     corridor_probability: chance that a door opens onto a closed corridor rather than onto nothing;
@@ -331,12 +334,15 @@ def _box_signed_distance(X: np.ndarray, corners: np.ndarray, height: float) -> n
 
 
 def _overlap(p: np.ndarray, q: np.ndarray) -> bool:
-    """Separating-axis test of two convex polygons (k, 2) (touching counts as separate)."""
-    for poly in (p, q):
-        edges = np.roll(poly, -1, axis=0) - poly
-        for nx, ny in zip(-edges[:, 1], edges[:, 0]):
-            pp, qq = p @ (nx, ny), q @ (nx, ny)
-            if pp.max() <= qq.min() or qq.max() <= pp.min():
+    """Separating-axis test of two convex polygons (k, 2) (touching counts as separate); plain floats,
+    as numpy is slow on four corners."""
+    P, Q = p.tolist(), q.tolist()
+    for poly in (P, Q):
+        for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
+            nx, ny = y0 - y1, x1 - x0                     # the edge's normal
+            pp = [x * nx + y * ny for x, y in P]
+            qq = [x * nx + y * ny for x, y in Q]
+            if max(pp) <= min(qq) or max(qq) <= min(pp):
                 return False
     return True
 
@@ -573,6 +579,19 @@ def _lift(v2, z: float = 0.0) -> np.ndarray:
     return np.array([v2[0], v2[1], z], dtype=float)
 
 
+def _triple(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """(a x b) . c of three 3-vectors (scalar arithmetic: np.cross is slow on single vectors)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a.tolist(), b.tolist(), c.tolist()
+    return (a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2
+
+
+def _fan(k: int) -> np.ndarray:
+    return np.stack([np.zeros(k - 2, int), np.arange(1, k - 1), np.arange(2, k)], axis=1)
+
+
+_FANS = {k: _fan(k) for k in (3, 4)}
+
+
 class _MeshBuilder:
     """Plane instances and their triangles, appended in order."""
 
@@ -598,10 +617,17 @@ class _MeshBuilder:
         """A convex polygon (k, 3) given in cyclic order, fanned and wound counter-clockwise about the
         plane normal."""
         corners = np.asarray(corners, float)
-        if np.cross(corners[1] - corners[0], corners[2] - corners[0]) @ self.normals[plane] < 0:
+        if _triple(corners[1] - corners[0], corners[2] - corners[0], self.normals[plane]) < 0:
             corners = corners[::-1]
         k = len(corners)
-        self.mesh(plane, corners, np.stack([np.zeros(k - 2, int), np.arange(1, k - 1), np.arange(2, k)], axis=1))
+        self.mesh(plane, corners, _FANS[k] if k in _FANS else _fan(k))
+
+    def rectangles(self, plane: int, corners: np.ndarray) -> None:
+        """Many rectangles (R, 4, 3) with corners in cyclic order and the same orientation, as one mesh."""
+        if _triple(corners[0, 1] - corners[0, 0], corners[0, 2] - corners[0, 0], self.normals[plane]) < 0:
+            corners = corners[:, ::-1]
+        base = 4 * np.arange(len(corners))[:, None, None]
+        self.mesh(plane, corners.reshape(-1, 3), (base + _FANS[4]).reshape(-1, 3))
 
     def quad(self, plane: int, origin, a, b) -> None:
         """The parallelogram origin + [0, 1] a + [0, 1] b."""
@@ -609,7 +635,7 @@ class _MeshBuilder:
         self.polygon(plane, np.array([o, o + a, o + a + b, o + b]))
 
     def welded(self) -> tuple[np.ndarray, np.ndarray]:
-        """Vertices (V, 3) and triangles (T, 3), with copies of one point (equal to 1e-7 m, computed
+        """Vertices (V, 3) and triangles (T, 3), with copies of one point (agreeing to 1e-7 m, computed
         along different float paths) merged into its first copy, so that faces meeting there share
         it bit for bit (float32 ray tests are watertight only along shared edges)."""
         V = np.concatenate(self.vertices)
@@ -656,9 +682,11 @@ def _build_walls(mb: _MeshBuilder, walls: list[_Wall], H: float, wall_surface: l
         e, a = _lift(wall.direction), _lift(wall.start)
         S, Z, cells = _wall_grid(wall, H)
         grid = a + np.asarray(S)[:, None, None] * e + np.asarray(Z)[None, :, None] * _UP  # (len S, len Z, 3)
-        planes = [mb.wall_plane(wall, surface) for _ in range(len(wall.openings) + 1)]
-        for i, j, piece in cells:
-            mb.polygon(planes[piece], grid[[i, i + 1, i + 1, i], [j, j, j + 1, j + 1]])
+        cells = np.array(cells).reshape(-1, 3)
+        for piece in range(len(wall.openings) + 1):
+            i, j = cells[cells[:, 2] == piece, :2].T
+            corners = grid[np.stack([i, i + 1, i + 1, i], 1), np.stack([j, j, j + 1, j + 1], 1)]  # (cells, 4, 3)
+            mb.rectangles(mb.wall_plane(wall, surface), corners)
         for o in sorted(wall.openings, key=lambda o: o.s0):
             if not o.is_door:
                 _build_window(mb, wall, o, surface, window_surface)
@@ -736,7 +764,7 @@ def generate_scene(rng: np.random.Generator, config: RoomConfig = RoomConfig()) 
     window_s = surfaces.new("window")
     corridor_s = (surfaces.new("floor"), surfaces.new("wall"), ceiling_s)
     furniture_s = []
-    for i in range(len(boxes)):
+    for _ in range(len(boxes)):
         if furniture_s and rng.random() < 0.3:  # same material as an earlier piece
             furniture_s.append(furniture_s[int(rng.integers(len(furniture_s)))])
         else:

@@ -14,7 +14,7 @@ outside ``overlap_range`` or when fewer than ``min_matches`` planes are visible 
 the initial pose, the template classifier, candidate matches.
 
 Convention: OpenCV cameras, metres, ``cam2_from_cam1``; K is the 640 x 480 MP3D intrinsics for every
-preset (masks at a lower resolution cover the same field of view, see ``views.scaled_intrinsics``).
+preset (masks at a lower resolution cover the same field of view, see ``render.scale_intrinsics``).
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ from .planes import PlaneSet
 from .pose import Pose
 from .problem import MP3D_K, PairProblem
 from .scenes import RoomConfig, generate_scene
-from .views import pair_ground_truth, scaled_intrinsics
+from .render import scale_intrinsics
+from .views import image_overlap, pair_ground_truth, shared_planes
 
 __all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pair", "stream", "preset_meta"]
 
@@ -225,8 +226,8 @@ def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCa
     Candidates are screened on a coarse render (``_SCREEN_SIZE``); a candidate that passes is rendered
     at the preset's resolution and checked again there, so the stored pair meets every criterion.
     """
-    K_low = scaled_intrinsics(MP3D_K, preset.resolution)
-    K_screen = scaled_intrinsics(MP3D_K, _SCREEN_SIZE)
+    K_low = scale_intrinsics(MP3D_K, preset.resolution)
+    K_screen = scale_intrinsics(MP3D_K, _SCREEN_SIZE)
     room = index // preset.pairs_per_room
     rng = _rng(seed, index, _CAMERAS)
     lo, hi = preset.overlap_range
@@ -248,13 +249,15 @@ def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCa
                 chunk = slice(k0, k0 + _RENDER_BATCH)
                 a, b = Pose._unchecked(w1.R[chunk], w1.t[chunk]), Pose._unchecked(w2.R[chunk], w2.t[chunk])
                 coarse = _render_pairs(renderer, a, b, _SCREEN_SIZE)
+                ids1, depth1, ids2, depth2 = coarse
                 for k in range(len(a)):
-                    ak, bk = Pose._unchecked(a.R[k], a.t[k]), Pose._unchecked(b.R[k], b.t[k])
-                    screen = pair_ground_truth(scene, ak, bk, *(x[k] for x in coarse), K_screen,
-                                               min_area_fraction=preset.min_area_fraction)
-                    if not passes(screen):
+                    if shared_planes(ids1[k], ids2[k], preset.min_area_fraction) < preset.min_matches:
                         continue
-                    if preset.overlap_decay is not None and rng.random() >= np.exp(-screen.overlap / preset.overlap_decay):
+                    ak, bk = Pose._unchecked(a.R[k], a.t[k]), Pose._unchecked(b.R[k], b.t[k])
+                    overlap = image_overlap(depth1[k], depth2[k], bk.inverse().compose(ak), K_screen)
+                    if not lo <= overlap <= hi:
+                        continue
+                    if preset.overlap_decay is not None and rng.random() >= np.exp(-overlap / preset.overlap_decay):
                         continue
                     fine = _render_pairs(renderer, Pose._unchecked(a.R[k:k + 1], a.t[k:k + 1]),
                                          Pose._unchecked(b.R[k:k + 1], b.t[k:k + 1]), preset.resolution)

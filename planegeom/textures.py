@@ -18,7 +18,8 @@ fixed direction and diffuse light from one point light with a soft distance fall
 boundaries show as steps in brightness while a plain plane stays smooth.
 
 Convention: world frame z up, metres; normals point towards the visible side (``planegeom.scenes``).
-Colours are linear RGB in [0, 1]. Reference: DESIGN.md, "Synthetic sparse-view data".
+Colours are RGB in [0, 1] (uint8 texels / 255). OpenCV is imported only where textures are built or
+sampled. Reference: DESIGN.md, "Synthetic sparse-view data".
 """
 
 from __future__ import annotations
@@ -26,13 +27,14 @@ from __future__ import annotations
 import colorsys
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from . import _checks
 
-__all__ = ["PATTERNS", "TILE_TEXELS", "TEXELS_PER_METRE", "plane_axes", "surface_coordinates", "Texture",
-           "make_texture", "lambert_shading", "AMBIENT", "SKY", "DIFFUSE", "FALLOFF_M", "SKY_DIRECTION"]
+__all__ = [
+    "AMBIENT", "DIFFUSE", "FALLOFF_M", "PATTERNS", "SKY", "SKY_DIRECTION", "TEXELS_PER_METRE", "TILE_TEXELS",
+    "Texture", "lambert_shading", "make_texture", "plane_axes", "surface_coordinates",
+]
 
 PATTERNS = ("noise", "wood", "tiles", "bricks", "posters")
 TILE_TEXELS = 512
@@ -77,21 +79,38 @@ class Texture:
     tile: np.ndarray
     texels_per_metre: float = TEXELS_PER_METRE
 
+    def __post_init__(self):
+        tile = np.asarray(self.tile)
+        if tile.dtype != np.uint8 or tile.ndim != 3 or tile.shape[2] != 3 or tile.shape[0] != tile.shape[1]:
+            raise ValueError(f"tile: expected a square uint8 RGB tile (S, S, 3), got {tile.dtype} {tile.shape}")
+        _checks.finite_scalar(self.texels_per_metre, "texels_per_metre", positive_only=True)
+        tile = tile.copy()
+        tile.flags.writeable = False
+        object.__setattr__(self, "tile", tile)
+
     def sample(self, uv) -> np.ndarray:
         """Colours (..., 3) in [0, 1] at surface coordinates uv (..., 2) in metres (bilinear, wrapping)."""
         uv = _checks.as_float(uv, "uv", trailing=(2,))
-        shape = uv.shape[:-1]
-        if self.tile.shape[:2] == (1, 1):
-            return np.broadcast_to(self.tile[0, 0] / 255.0, shape + (3,)).copy()
         flat = uv.reshape(-1, 2)
-        N, S = flat.shape[0], self.tile.shape[0]
+        return (self.texels(flat[:, 0], flat[:, 1]) / 255.0).reshape(uv.shape[:-1] + (3,))
+
+    def texels(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(N, 3) uint8 interpolated texels at coordinates u, v (N,) float64 metres; the renderer's fast
+        path, inputs are not checked (``sample`` checks them)."""
+        N, S = len(u), self.tile.shape[0]
+        if S == 1:
+            return np.broadcast_to(self.tile[0, 0], (N, 3))
+        import cv2
+
         rows = max(1, -(-N // _REMAP_WIDTH))
         maps = np.zeros((2, rows * _REMAP_WIDTH), dtype=np.float32)
         # Reduce modulo the period in float64 first, so float32 keeps sub-texel precision far from the origin.
-        maps[:, :N] = np.mod(flat.T * self.texels_per_metre - 0.5, S)
+        scale = self.texels_per_metre
+        maps[0, :N] = np.mod(u * scale - 0.5, S)
+        maps[1, :N] = np.mod(v * scale - 0.5, S)
         out = cv2.remap(self.tile, maps[0].reshape(rows, -1), maps[1].reshape(rows, -1), cv2.INTER_LINEAR,
                         borderMode=cv2.BORDER_WRAP)
-        return (out.reshape(-1, 3)[:N] / 255.0).reshape(shape + (3,))
+        return out.reshape(-1, 3)[:N]
 
 
 def _hsv(h: float, s: float, v: float) -> np.ndarray:
@@ -100,6 +119,8 @@ def _hsv(h: float, s: float, v: float) -> np.ndarray:
 
 def _periodic_resize(grid: np.ndarray, height: int, width: int) -> np.ndarray:
     """Cubic upsampling of a periodic grid (h, w) to (height, width), integer factors; the result is periodic."""
+    import cv2
+
     h, w = grid.shape
     ky, kx = height // h, width // w
     up = cv2.resize(np.pad(grid, 2, mode="wrap"), ((w + 4) * kx, (h + 4) * ky), interpolation=cv2.INTER_CUBIC)
@@ -209,6 +230,8 @@ def _posters_paint(rng):
 
 
 def _posters(rng, paint, S, c):
+    import cv2
+
     colour = np.broadcast_to(paint, (S, S, 3)).copy()
     detail = 0.5 + 0.5 * np.tanh(1.5 * _fbm(rng, S, 8, 6, persistence=0.85))
     slots = int(rng.integers(2, 5))
@@ -249,7 +272,7 @@ def make_texture(pattern: int, seed: int, richness: float) -> Texture:
     """The texture of pattern code ``pattern`` (index into ``PATTERNS``), seed ``seed`` (>= 0) and
     richness in [0, 1]; deterministic (same arguments, same bytes). The paint colour depends on the
     pattern and seed only, so richness 0 gives the same colour as the pattern's paint. Plain textures
-    are a single texel; others take a few milliseconds to generate."""
+    are a single texel; others take about 10 ms to generate."""
     if isinstance(pattern, bool) or not isinstance(pattern, (int, np.integer)) or not 0 <= pattern < len(PATTERNS):
         raise ValueError(f"pattern: expected a code in [0, {len(PATTERNS)}), got {pattern!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -287,7 +310,17 @@ def lambert_shading(points, normals, light, *, ambient: float = AMBIENT, sky: fl
     L = _checks.as_float(light, "light")
     if L.shape != (3,):
         raise ValueError(f"light: expected shape (3,), got {L.shape}")
-    to_light = L - X
-    dist = np.maximum(np.linalg.norm(to_light, axis=-1), 1e-9)
-    cosine = np.maximum(np.einsum("...i,...i->...", n, to_light) / dist, 0.0)
-    return ambient + sky * 0.5 * (1.0 + n @ SKY_DIRECTION) + diffuse * cosine / (1.0 + (dist / falloff_m) ** 2)
+    n = np.broadcast_to(n, np.broadcast_shapes(n.shape, X.shape))
+    return _shading(X, n, L, ambient, sky, diffuse, falloff_m)
+
+
+def _shading(X: np.ndarray, n: np.ndarray, light: np.ndarray, ambient: float = AMBIENT, sky: float = SKY,
+            diffuse: float = DIFFUSE, falloff_m: float = FALLOFF_M) -> np.ndarray:
+    """``lambert_shading`` without input checks: X (..., 3) float64, n (3,) one normal or (..., 3)."""
+    to_light = light - X
+    dist = np.sqrt(np.einsum("...i,...i->...", to_light, to_light))
+    np.maximum(dist, 1e-9, out=dist)
+    cosine = (to_light @ n if n.ndim == 1 else np.einsum("...i,...i->...", to_light, n)) / dist
+    np.maximum(cosine, 0.0, out=cosine)
+    dist /= falloff_m
+    return ambient + sky * 0.5 * (1.0 + n @ SKY_DIRECTION) + diffuse * cosine / (1.0 + dist * dist)

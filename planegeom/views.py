@@ -8,6 +8,7 @@ Pixel (u, v) is the centre of column u, row v (integer coordinates, as SparsePla
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -15,33 +16,39 @@ from . import _checks
 from .planes import PlaneSet, normal_rank
 from .pose import Pose
 
-__all__ = ["scaled_intrinsics", "visible_planes", "image_overlap", "PairGroundTruth",
+__all__ = ["visible_planes", "shared_planes", "image_overlap", "PairGroundTruth",
            "pair_ground_truth", "pixel_rays"]
-
-
-def scaled_intrinsics(K, size, base_size=(640, 480)) -> np.ndarray:
-    """K (3, 3) of a ``base_size`` = (W, H) image rescaled to ``size`` = (W', H'): the same field of view,
-    pixel centres mapped by u' = (u + 0.5)·W'/W − 0.5."""
-    K = _checks.as_float(K, "K", trailing=(3, 3))
-    sx, sy = size[0] / base_size[0], size[1] / base_size[1]
-    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-    return S @ K
 
 
 def pixel_rays(K, size) -> np.ndarray:
     """(H, W, 3) rays K⁻¹ [u, v, 1] of every pixel centre (z = 1, so depth scales them to points)."""
-    W, H = size
+    K = _checks.as_float(K, "K", trailing=(3, 3))
+    return _pixel_rays(K.tobytes(), int(size[0]), int(size[1])).copy()
+
+
+@lru_cache(maxsize=16)
+def _pixel_rays(K_bytes: bytes, W: int, H: int) -> np.ndarray:
+    K = np.frombuffer(K_bytes).reshape(3, 3)
     u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+    rays.flags.writeable = False
+    return rays
 
 
 def visible_planes(plane_id: np.ndarray, min_area_fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """(ids, area fractions) of the plane ids covering at least ``min_area_fraction`` of the image,
     ids ascending; plane_id (H, W) int with -1 for no plane."""
-    ids, counts = np.unique(plane_id[plane_id >= 0], return_counts=True)
+    counts = np.bincount(plane_id.reshape(-1) + 1)[1:]
     frac = counts / plane_id.size
-    keep = frac >= min_area_fraction
-    return ids[keep], frac[keep]
+    ids = np.flatnonzero(frac >= min_area_fraction)
+    return ids, frac[ids]
+
+
+def shared_planes(plane_id1, plane_id2, min_area_fraction: float) -> int:
+    """Number of plane ids visible (``visible_planes``) in both label images."""
+    a, _ = visible_planes(plane_id1, min_area_fraction)
+    b, _ = visible_planes(plane_id2, min_area_fraction)
+    return int(np.intersect1d(a, b, assume_unique=True).size)
 
 
 def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0.03, abs_tol: float = 0.02) -> float:
@@ -52,22 +59,21 @@ def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0
     image 2's depth there within ``rel_tol``·z + ``abs_tol`` (not occluded).
     """
     H, W = depth1.shape
-    rays = pixel_rays(K, (W, H))
+    rays = _pixel_rays(np.asarray(K, dtype=np.float64).tobytes(), W, H).reshape(-1, 3)
 
     def one_way(dA, dB, pose):
+        dA = dA.reshape(-1)
         ok = np.isfinite(dA)
-        X = rays[ok] * dA[ok][:, None]
-        Y = X @ pose.R.T + pose.t
+        Y = (rays[ok] * dA[ok][:, None]) @ pose.R.T + pose.t
         z = Y[:, 2]
         front = z > 1e-6
-        uvw = Y[front] @ K.T
-        u = np.rint(uvw[:, 0] / uvw[:, 2]).astype(np.int64)
-        v = np.rint(uvw[:, 1] / uvw[:, 2]).astype(np.int64)
+        Y, z = Y[front], z[front]
+        u = np.rint(K[0, 0] * Y[:, 0] / z + K[0, 2]).astype(np.int64)   # K is upper triangular, no skew
+        v = np.rint(K[1, 1] * Y[:, 1] / z + K[1, 2]).astype(np.int64)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         zb = dB[v[inside], u[inside]]
-        zf = z[front][inside]
-        seen = np.abs(zb - zf) <= rel_tol * zf + abs_tol
-        return seen.sum() / dA.size
+        zf = z[inside]
+        return np.count_nonzero(np.abs(zb - zf) <= rel_tol * zf + abs_tol) / dA.size
 
     return 0.5 * (one_way(depth1, depth2, cam2_from_cam1) + one_way(depth2, depth1, cam2_from_cam1.inverse()))
 

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from planegeom import PairProblem, PlaneSet, Pose
 from planegeom.problem import MP3D_K
-from planegeom.views import scaled_intrinsics
+from planegeom.render import scale_intrinsics
 
 # Box [-2.5, 2.5] x [-2, 2] x [0, 2.8]; normals point into the room, plane = {X : n·X = o}.
 _BOX_NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
@@ -110,7 +110,7 @@ def box_room_pair(seed: int = 0, *, yaw2_deg: float = -20.0, baseline=(0.6, 0.4,
     gt = w2.inverse().compose(w1)
     views = []
     for w in (w1, w2):
-        pid, depth, img = _render(w, scaled_intrinsics(K, size), size, textures, set(plain))
+        pid, depth, img = _render(w, scale_intrinsics(K, size), size, textures, set(plain))
         n, d = _camera_planes(w)
         area = np.bincount(pid.ravel(), minlength=6) / pid.size
         keep = np.flatnonzero(area >= min_area)

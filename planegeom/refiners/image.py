@@ -26,12 +26,13 @@ from ..problem import RefineResult
 from ..rotations import project_to_so3
 from . import Refiner, register
 
-__all__ = ["HomoRefOptions", "HomoRefRefiner", "NumeRef1RefinerOptions", "NumeRef1Refiner"]
+__all__ = ["ImageRefiner", "HomoRefOptions", "HomoRefRefiner", "NumeRef1RefinerOptions", "NumeRef1Refiner"]
 
 
-class _ImageRefiner(Refiner):
-    """A refiner that reads pixels and plane masks; ``cache`` (a ``FeatureCache`` or None) holds the
-    SIFT features."""
+class ImageRefiner(Refiner):
+    """Base of the refiners that read pixels (and, by default, plane masks): ``cache`` (a
+    ``FeatureCache`` or None, then one per ``refine_batch``) holds the SIFT features; subclasses
+    implement ``_solve_one(problem, cache)``."""
 
     requires = frozenset({"images", "masks"})
 
@@ -65,7 +66,7 @@ class HomoRefOptions:
 
 
 @register
-class HomoRefRefiner(_ImageRefiner):
+class HomoRefRefiner(ImageRefiner):
     """Homo-Ref: one pose hypothesis per plane correspondence from its keypoint homography.
 
     For each correspondence with a homography (enough MAGSAC++ inliers), ``pose_from_homography``
@@ -132,7 +133,7 @@ def _evenly_spaced(count: int, at_most: int) -> np.ndarray:
 
 
 @register
-class NumeRef1Refiner(_ImageRefiner):
+class NumeRef1Refiner(ImageRefiner):
     """Nume-Ref-I (paper Eq. (21)): robust least squares on the plane-parameter distance, the
     reprojection error of plane-lifted keypoint matches and a geodesic prior towards the initial
     rotation (``nume_ref_1``); one ``least_squares`` call with an analytic Jacobian per problem

@@ -12,7 +12,7 @@ from tests.planegeom.test_scenes import BUSY, box_room
 from tests.strategies import rotations, seeds
 
 pytest.importorskip("open3d")
-from planegeom.render import K_SIZE, SceneRenderer, pixel_centres, scale_intrinsics  # noqa: E402
+from planegeom.render import K_SIZE, SceneRenderer, pixel_centres, scale_intrinsics
 
 CLOSED = RoomConfig(l_shape_probability=0.5, furniture_count_range=(2, 5), door_count_range=(1, 3),
                     window_count_range=(1, 4), corridor_probability=1.0)
@@ -127,7 +127,7 @@ def test_batch_render_equals_single_renders():
         pid, depth = renderer.render(poses[i], MP3D_K)
         assert pid.tobytes() == batch_id[i].tobytes() and depth.tobytes() == batch_depth[i].tobytes()
     # (2, 3) batches keep their shape; cast_pixels at the pixel centres is the same computation.
-    grid_id, grid_depth = renderer.render(Pose(poses.R.reshape(2, 3, 3, 3), poses.t.reshape(2, 3, 3)), MP3D_K)
+    grid_id, _ = renderer.render(Pose(poses.R.reshape(2, 3, 3, 3), poses.t.reshape(2, 3, 3)), MP3D_K)
     assert grid_id.shape == (2, 3, 120, 160)
     np.testing.assert_array_equal(grid_id.reshape(6, 120, 160), batch_id)
     cid, cdepth, points = renderer.cast_pixels(poses, MP3D_K, pixel_centres((160, 120)).reshape(-1, 2))

@@ -19,11 +19,10 @@ _ARRAY_FIELDS = [f.name for f in dataclasses.fields(Scene) if f.name != "ceiling
 
 def box_room(width=5.0, depth=4.0, height=2.8, **extra):
     """A W x D x H box room centred on the origin without furniture or openings (unless asked)."""
-    config = dict(width_range_m=(width, width), depth_range_m=(depth, depth), ceiling_height_range_m=(height, height),
-                  l_shape_probability=0.0, furniture_count_range=(0, 0), door_count_range=(0, 0),
-                  window_count_range=(0, 0))
-    config.update(extra)
-    return generate_scene(np.random.default_rng(0), RoomConfig(**config))
+    config = RoomConfig(width_range_m=(width, width), depth_range_m=(depth, depth),
+                        ceiling_height_range_m=(height, height), l_shape_probability=0.0, furniture_count_range=(0, 0),
+                        door_count_range=(0, 0), window_count_range=(0, 0))
+    return generate_scene(np.random.default_rng(0), dataclasses.replace(config, **extra))
 
 
 def free_points(scene, rng, count=400, margin=0.3):
@@ -36,7 +35,6 @@ def free_points(scene, rng, count=400, margin=0.3):
 @settings(max_examples=25)
 def test_scene_is_a_valid_plane_mesh(seed):
     s = generate_scene(np.random.default_rng(seed), BUSY)
-    P = s.num_planes
     np.testing.assert_allclose(np.linalg.norm(s.plane_normals, axis=1), 1.0, atol=1e-12)
     # Every triangle lies on its plane to 1e-9 and is wound counter-clockwise about the plane normal.
     tri = s.vertices[s.triangles]

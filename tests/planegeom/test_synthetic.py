@@ -9,7 +9,8 @@ from planegeom import load_dataset, warp_planes
 from planegeom.dataset import save_dataset
 from planegeom.problem import MP3D_K
 from planegeom.synthetic import PRESETS, generate, generate_pair, get_preset, preset_meta, stream
-from planegeom.views import pixel_rays, scaled_intrinsics
+from planegeom.render import scale_intrinsics
+from planegeom.views import pixel_rays
 
 pytest.importorskip("open3d")
 
@@ -33,7 +34,7 @@ def test_depth_of_every_pixel_lies_on_its_plane():
     from planegeom import Pose
 
     size = preset.resolution
-    rays = pixel_rays(scaled_intrinsics(MP3D_K, size), size)
+    rays = pixel_rays(scale_intrinsics(MP3D_K, size), size)
     for w in (gt.world_from_cam1, gt.world_from_cam2):
         ids, depth = renderer.render(w, MP3D_K, size=size)
         n, d = scene.planes_in_camera(w)

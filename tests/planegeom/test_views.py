@@ -5,7 +5,8 @@ import pytest
 
 from planegeom import Pose, warp_planes
 from planegeom.problem import MP3D_K
-from planegeom.views import image_overlap, pair_ground_truth, pixel_rays, scaled_intrinsics, visible_planes
+from planegeom.render import scale_intrinsics
+from planegeom.views import image_overlap, pair_ground_truth, pixel_rays, visible_planes
 from tests.image_pairs import _BOX_NORMALS, _BOX_OFFSETS, box_room_pair, world_from_camera
 
 
@@ -17,14 +18,6 @@ class _BoxScene:
         return -_BOX_NORMALS @ world_from_cam.R, _BOX_NORMALS @ world_from_cam.t - _BOX_OFFSETS
 
 
-def test_scaled_intrinsics_keep_the_field_of_view():
-    K = scaled_intrinsics(MP3D_K, (160, 120))
-    # The image borders (pixel edges) map to the same rays.
-    for (u, v), (u4, v4) in (((-0.5, -0.5), (-0.5, -0.5)), ((159.5, 119.5), (639.5, 479.5))):
-        np.testing.assert_allclose(np.linalg.solve(K, [u, v, 1.0]), np.linalg.solve(MP3D_K, [u4, v4, 1.0]), atol=1e-12)
-    np.testing.assert_allclose(scaled_intrinsics(MP3D_K, (640, 480)), MP3D_K)
-
-
 _BOX_SCENE = _BoxScene()
 
 
@@ -33,8 +26,8 @@ def test_pair_ground_truth_planes_match_the_exact_depth():
     pair = box_room_pair(0, size=size)
     w1 = world_from_camera([-1.2, -1.0, 1.5], 40.0)
     gt = pair_ground_truth(_BOX_SCENE, w1, w1, pair.plane_id1, pair.depth1, pair.plane_id1, pair.depth1,
-                           scaled_intrinsics(MP3D_K, size), min_area_fraction=0.01)
-    X = pixel_rays(scaled_intrinsics(MP3D_K, size), size) * pair.depth1[..., None]
+                           scale_intrinsics(MP3D_K, size), min_area_fraction=0.01)
+    X = pixel_rays(scale_intrinsics(MP3D_K, size), size) * pair.depth1[..., None]
     for k, mask in enumerate(gt.planes1.masks):
         assert gt.planes1.offsets[k] > 0
         np.testing.assert_allclose(X[mask] @ gt.planes1.normals[k], gt.planes1.offsets[k], atol=1e-9)
@@ -47,7 +40,7 @@ def test_pair_ground_truth_transfers_with_the_pose():
     w1 = world_from_camera([-1.2, -1.0, 1.5], 40.0)
     w2 = world_from_camera(np.array([-1.2, -1.0, 1.5]) + [0.6, 0.4, 0.0], 20.0)
     gt = pair_ground_truth(_BOX_SCENE, w1, w2, pair.plane_id1, pair.depth1, pair.plane_id2, pair.depth2,
-                           scaled_intrinsics(MP3D_K, size), min_area_fraction=0.01)
+                           scale_intrinsics(MP3D_K, size), min_area_fraction=0.01)
     np.testing.assert_allclose(gt.pose.R, pair.gt.R, atol=1e-12)
     i, j = gt.matches.T
     n, d = warp_planes(gt.planes1.normals[i], gt.planes1.offsets[i], gt.pose.R, gt.pose.t)
@@ -61,7 +54,7 @@ def test_pair_ground_truth_transfers_with_the_pose():
 
 def test_overlap_extremes():
     pair = box_room_pair(0, size=(160, 120))
-    K = scaled_intrinsics(MP3D_K, (160, 120))
+    K = scale_intrinsics(MP3D_K, (160, 120))
     assert image_overlap(pair.depth1, pair.depth1, Pose.identity(), K) == pytest.approx(1.0)
     # A camera turned around sees nothing of the first view.
     back = box_room_pair(0, size=(160, 120), yaw2_deg=180.0, baseline=(0.0, 0.0, 0.0))

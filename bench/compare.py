@@ -1,0 +1,168 @@
+"""Every registered refiner side by side on a synthetic benchmark set, in the paper's table layout.
+
+The set is generated from a preset (``planegeom.synthetic``; by default the first 100 pairs of
+``mp3d-like`` with 640 x 480 images, so that pixel-based refiners run too) or read from a file
+written by ``planegeom generate``. Each refiner that the problems can serve runs on every pair;
+refiners marked ``slow`` (the SparsePlanes replicas, seconds per pair) run on the first
+``slow_pairs`` pairs only, and the table says how many pairs each row has. Time per pair: refiners
+that vectorise over pairs (no extra requirements, not slow) run one ``refine_batch`` over the whole
+set and every pair gets the batch time divided by the number of pairs; the others run pair by pair
+and the column is the median of their per-pair wall times. Then ``nume-ref-1`` and
+``sparseplanes-exact`` are compared on the same pairs (speed ratio of their median times, accuracy).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import planegeom as pg
+
+__all__ = ["CompareConfig", "MethodRun", "run_compare", "format_compare", "paper_rows"]
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    """What ``planegeom compare`` runs: ``pairs`` pairs of ``preset`` from ``seed`` (images when ``rgb``),
+    or of the file ``data``; ``slow_pairs`` pairs for slow refiners; ``methods`` (None: all registered)."""
+
+    preset: str = "mp3d-like"
+    pairs: int = 100
+    seed: int = 0
+    rgb: bool = True
+    slow_pairs: int = 5
+    methods: tuple[str, ...] | None = None
+    data: str | None = None
+    workers: int = 1
+
+
+@dataclass(frozen=True)
+class MethodRun:
+    """One refiner's results: summary over ``pairs`` pairs (None when skipped), per-pair errors and
+    times, statuses, and ``note`` (why it was skipped or restricted)."""
+
+    name: str
+    summary: pg.PoseSummary | None
+    rot_err_deg: np.ndarray
+    trans_err_m: np.ndarray
+    seconds: np.ndarray
+    statuses: dict
+    note: str = ""
+
+    @property
+    def pairs(self) -> int:
+        return int(self.rot_err_deg.size)
+
+    @property
+    def median_ms(self) -> float:
+        return float(1e3 * np.median(self.seconds)) if self.seconds.size else float("nan")
+
+
+def _items(config: CompareConfig):
+    if config.data:
+        return list(pg.load_dataset(config.data)[: config.pairs])
+    from planegeom.synthetic import generate, get_preset
+
+    preset = get_preset(config.preset).replace(rgb=config.rgb)
+    return generate(preset, config.pairs, config.seed, workers=config.workers)
+
+
+def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
+    cls = pg.refiners.refiner_class(name)
+    missing = sorted({m for it in items for m in cls.missing(it.problem)})
+    empty = np.zeros(0)
+    if missing:
+        return MethodRun(name, None, empty, empty, empty, {}, f"skipped: the problems have no {', '.join(missing)}")
+    note = ""
+    if cls.slow and config.slow_pairs < len(items):
+        items = items[: config.slow_pairs]
+        note = f"slow replica: first {len(items)} pairs"
+    refiner = pg.refiners.get(name)
+    problems = [it.problem for it in items]
+    if cls.requires or cls.slow:
+        results = [refiner.refine_batch([p])[0] for p in problems]
+    else:
+        results = refiner.refine_batch(problems)
+    R = np.stack([r.pose.R for r in results])
+    t = np.stack([r.pose.t for r in results])
+    R_gt = np.stack([it.gt.pose.R for it in items])
+    t_gt = np.stack([it.gt.pose.t for it in items])
+    rot, trans = pg.rotation_error_deg(R, R_gt), pg.translation_error_m(t, t_gt)
+    statuses: dict[str, int] = {}
+    for r in results:
+        statuses[r.status] = statuses.get(r.status, 0) + 1
+    return MethodRun(name, pg.pose_summary(rot, trans), rot, trans, np.array([r.wall_time_s for r in results]),
+                     statuses, note)
+
+
+def run_compare(config: CompareConfig = CompareConfig(), *, progress: bool = False):
+    """Generate (or load) the set and run every refiner; returns (items, runs, set seconds)."""
+    start = time.perf_counter()
+    items = _items(config)
+    set_seconds = time.perf_counter() - start
+    names = list(config.methods) if config.methods else sorted(pg.refiners.names(), key=lambda n: (n != "initial", n))
+    runs = []
+    for name in names:
+        if progress:
+            print(f"  running {name} ...", flush=True)
+        runs.append(_run_one(name, items, config))
+    return items, runs, set_seconds
+
+
+def paper_rows(section: str = "Matterport3D") -> dict[str, pg.PoseSummary] | None:
+    """The paper's pose rows of ``tab:cam_pose`` from ``shared/paper/tables.json`` when it is present."""
+    path = Path(__file__).resolve().parents[1].parent / "shared" / "paper" / "tables.json"
+    if not path.is_file():
+        return None
+    rows = json.loads(path.read_text())["tables"]["cam_pose"]["sections"].get(section, [])
+    out = {}
+    for r in rows:
+        vals = [r.get(k) for k in ("trans_median_m", "trans_mean_m", "trans_le_1m_pct", "trans_le_0.5m_pct",
+                                    "trans_le_0.2m_pct", "rot_median_deg", "rot_mean_deg", "rot_le_30deg_pct",
+                                    "rot_le_15deg_pct", "rot_le_10deg_pct")]
+        out[r["row"]] = pg.PoseSummary(*(float("nan") if v is None else float(v) for v in vals), 0)
+    return out
+
+
+def _side_by_side(runs: dict) -> str | None:
+    fast, exact = runs.get("nume-ref-1"), runs.get("sparseplanes-exact")
+    if fast is None or exact is None or exact.summary is None or fast.summary is None:
+        return None
+    n = exact.pairs
+    f_ms = 1e3 * np.median(fast.seconds[:n])
+    e_ms = exact.median_ms
+    return (f"nume-ref-1 vs sparseplanes-exact on the same {n} pairs: median {f_ms:.1f} ms vs {e_ms:.1f} ms per pair "
+            f"({e_ms / f_ms:.0f}x faster); rotation median {np.median(fast.rot_err_deg[:n]):.2f} vs "
+            f"{np.median(exact.rot_err_deg):.2f} deg, mean {np.mean(fast.rot_err_deg[:n]):.2f} vs "
+            f"{np.mean(exact.rot_err_deg):.2f} deg; translation median {np.median(fast.trans_err_m[:n]):.3f} vs "
+            f"{np.median(exact.trans_err_m):.3f} m, mean {np.mean(fast.trans_err_m[:n]):.3f} vs "
+            f"{np.mean(exact.trans_err_m):.3f} m")
+
+
+def format_compare(config: CompareConfig, items, runs, set_seconds: float) -> str:
+    source = config.data or f"{config.preset} (seed {config.seed}{', with images' if config.rgb else ''})"
+    title = (f"planegeom {pg.__version__}: {len(items)} pairs of {source}, set ready in {set_seconds:.1f} s; "
+             f"errors against the ground-truth cam2_from_cam1")
+    done = [r for r in runs if r.summary is not None]
+    rows = [(r.name, r.summary) for r in done]
+    ms = {r.name: f"{r.median_ms:.2f}" for r in done}
+    pairs = {r.name: str(r.pairs) for r in done}
+    lines = [pg.format_pose_table(rows, title=title, extra_columns={"ms/pair": ms, "pairs": pairs})]
+    for r in runs:
+        if r.note:
+            lines.append(f"  {r.name}: {r.note}")
+    odd = {r.name: {k: v for k, v in r.statuses.items() if k != "ok"} for r in done}
+    odd = {k: v for k, v in odd.items() if v}
+    if odd:
+        lines.append("  statuses other than ok: " + "; ".join(f"{k} {v}" for k, v in odd.items()))
+    line = _side_by_side({r.name: r for r in runs})
+    if line:
+        lines.append("  " + line)
+    paper = paper_rows("ScanNet" if config.preset.startswith("scannet") else "Matterport3D")
+    if paper:
+        lines.append(pg.format_pose_table(paper, title="For reference, the paper's rows (real data, tab:cam_pose):"))
+    return "\n".join(lines)

@@ -1,0 +1,281 @@
+"""The NOPE-SAC pose-refinement head: AIM, one-plane pose hypotheses, hypothesis scoring and fusion.
+
+Paper Sec. 4 (one-plane pose hypotheses, Eq. (16) costs, the four fusions); the layer-by-layer
+behaviour is the official ``PlaneCameraHead`` (research/nopesac_official.md sections 2.1 to 2.11):
+
+1. AIM: the initial pose (q, t) is embedded by RotEnc / TransEnc and decoded again by the shared
+   LinearRot / LinearTrans; that reconstruction (q0, t0) is the initial pose from then on.
+2. Per correspondence, G reads 8 numbers (view 1 warped by (q0, t0), view 2), E_r and E_t embed
+   them, D_r and D_t decode them together with the initial-pose features into a one-plane pose
+   (an absolute pose, through the same shared linear heads).
+3. Hypotheses 0..m (row 0 the initial pose) are scored from exp(-cost) against all m
+   correspondences by two MLPs whose input is a fixed 50 columns wide.
+4. Fusion: Soft (score-weighted pose features), Avg, Min-Cost, Max-Score.
+
+Batching: pairs with different numbers of correspondences are computed on their valid rows only
+(``sum m`` G rows and ``sum (m + 1)`` scoring rows instead of 50 and 51 per pair); the scoring MLP
+still sees its 50 columns, zero beyond m, so the official weights apply unchanged.
+
+Convention: poses are camera 1 in camera 2's **Habitat** frame, (t metres, q = (w, x, y, z)),
+``X2 = R(q) X1 + t``; planes are n*d in each view's OpenCV frame (``learned.geometry``).
+Refiners convert from the toolkit's OpenCV ``PairProblem`` with ``planegeom.adapters``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from planegeom.oneplane import FUSIONS
+
+from . import _checks
+from .geometry import geometry_rows, hypothesis_costs, normal_angle_and_offset, quat_wxyz_to_matrix
+from .layers import MLP
+
+__all__ = ["FUSIONS", "NUM_QUERIES", "AimOutput", "PoseHeadOutput", "PoseHead"]
+
+#: the official MODEL.SEM_SEG_HEAD.NUM_OBJECT_QUERIES: at most 50 correspondences, the scoring MLPs' input width
+NUM_QUERIES = 50
+#: added to the initial translation before TransEnc, as the official code does
+AIM_T_EPS = 1e-10
+
+
+@dataclass(frozen=True, eq=False)
+class AimOutput:
+    """The AIM reconstruction of B initial poses (Habitat axes).
+
+    q_used (B, 4): the input rotation flipped to w >= 0 (w = 0 is kept); q (B, 4), t (B, 3): the
+    reconstruction q0 = normalise(LinearRot(ReLU(RotEnc(q_used)))), t0 = LinearTrans(ReLU(TransEnc(t +
+    1e-10))), not sign-canonicalised; feat_rot, feat_trans (B, 256): the features f_r0, f_t0.
+    """
+
+    q_used: torch.Tensor
+    q: torch.Tensor
+    t: torch.Tensor
+    feat_rot: torch.Tensor
+    feat_trans: torch.Tensor
+
+
+@dataclass(frozen=True, eq=False)
+class PoseHeadOutput:
+    """Everything the head computes for B pairs, padded to M = max(num_matches) (Habitat axes).
+
+    num_matches (B,); hyp_valid (B, M + 1) bool (rows 0..m); geo_rows (B, M, 8) and sig (B, M): G's
+    input and the sign test (zeros in padding); hyp_q (B, M + 1, 4), hyp_t (B, M + 1, 3): row 0 the
+    AIM pose, rows 1..m the one-plane hypotheses; hyp_feat_rot, hyp_feat_trans (B, M + 1, 256): their
+    features (row 0 f_r0 / f_t0); cost_rot, cost_trans (B, M + 1, M): Eq. (16), zero outside rows 0..m
+    and columns 0..m-1; score_logit_rot / _trans and score_rot / _trans (B, M + 1): logits and the
+    softmax over rows 0..m (zero elsewhere; clamped and renormalised in training mode);
+    normal_angle_deg, offset_diff (B, M + 1, M): the official diagnostics (no gradient);
+    poses: fusion name (``FUSIONS``) -> (q (B, 4), t (B, 3)) the fused pose.
+    """
+
+    aim: AimOutput
+    num_matches: torch.Tensor
+    hyp_valid: torch.Tensor
+    geo_rows: torch.Tensor
+    sig: torch.Tensor
+    hyp_q: torch.Tensor
+    hyp_t: torch.Tensor
+    hyp_feat_rot: torch.Tensor
+    hyp_feat_trans: torch.Tensor
+    cost_rot: torch.Tensor
+    cost_trans: torch.Tensor
+    score_logit_rot: torch.Tensor
+    score_logit_trans: torch.Tensor
+    score_rot: torch.Tensor
+    score_trans: torch.Tensor
+    normal_angle_deg: torch.Tensor
+    offset_diff: torch.Tensor
+    poses: dict
+
+
+def _scatter_rows(rows: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Place (P, ...) rows at the True entries of ``mask`` (B, K) in row-major order; zeros elsewhere."""
+    out = rows.new_zeros(mask.shape + rows.shape[1:])
+    return out.masked_scatter(mask.reshape(mask.shape + (1,) * (rows.ndim - 1)), rows)
+
+
+class PoseHead(nn.Module):
+    """The NOPE-SAC refinement head (AIM, G, E_r, E_t, D_r, D_t, hypothesis scoring, fusion).
+
+    Submodules (paper symbol -> official attribute, research/nopesac_official.md section 2.1):
+    ``rot_enc`` RotEnc (rot_emb_proj), ``trans_enc`` TransEnc (trans_emb_proj), ``linear_rot``
+    LinearRot (rots), ``linear_trans`` LinearTrans (trans), ``g_in`` then ``g_out`` G (geo_encoder,
+    geo_proj_s1; no activation between), ``e_r`` E_r (decoder_rot), ``e_t_in`` then ``e_t_out`` E_t
+    (geo_proj_s2 on [g, e_r], decoder_tran), ``d_r`` D_r (decoder_rot2), ``d_t`` D_t (decoder_tran2),
+    ``rot_score_mlp`` / ``rot_score_out`` and ``trans_score_mlp`` / ``trans_score_out`` the
+    hypothesis-scoring layers (normal/param_score_proj, rot/trans_score_reg).
+    ``learned.load_official_state_dict`` loads the official weights into it.
+
+    Train / eval mode follows the official forward / inference: in eval mode a pair with no
+    correspondence returns the AIM pose and one with a single correspondence its hypothesis, whatever
+    the fusion, and Avg includes the initial pose; in training mode scores are clamped to [0.01, 0.9]
+    and renormalised, Avg is over rows 1..m only, and there are no special cases.
+    """
+
+    def __init__(self, num_queries: int = NUM_QUERIES):
+        super().__init__()
+        self.num_queries = num_queries
+        self.linear_trans = nn.Linear(256, 3)
+        self.linear_rot = nn.Linear(256, 4)
+        self.rot_enc = MLP(4, 256, 256, 6)
+        self.trans_enc = MLP(3, 256, 256, 6)
+        self.g_in = MLP(8, 1024, 1024, 6)
+        self.g_out = MLP(1024, 1024, 1024, 3)
+        self.e_r = MLP(1024, 512, 256, 6)
+        self.e_t_in = MLP(1280, 1024, 1024, 3)
+        self.e_t_out = MLP(1024, 512, 256, 6)
+        self.d_r = MLP(512, 512, 256, 3)
+        self.d_t = MLP(512, 512, 256, 3)
+        self.rot_score_mlp = MLP(num_queries, 128, 64, 3)
+        self.rot_score_out = nn.Linear(64, 1)
+        self.trans_score_mlp = MLP(num_queries, 128, 64, 3)
+        self.trans_score_out = nn.Linear(64, 1)
+
+    # ---------------------------------------------------------------------------------- pieces
+    def _decode(self, feat_rot: torch.Tensor, feat_trans: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The shared heads: q = normalise(LinearRot(f_r)) (..., 4), t = LinearTrans(f_t) (..., 3)."""
+        return F.normalize(self.linear_rot(feat_rot), dim=-1), self.linear_trans(feat_trans)
+
+    def aim(self, q_init, t_init) -> AimOutput:
+        """AIM reconstruction of initial poses q_init (B, 4) unit (w, x, y, z) and t_init (B, 3) metres (Habitat)."""
+        p = next(self.parameters())
+        q = _checks.unit_quaternions(_checks.tensor(q_init, "q_init", trailing=(4,), ndim=2, dtype=p.dtype, device=p.device), "q_init")
+        t = _checks.tensor(t_init, "t_init", trailing=(3,), ndim=2, dtype=p.dtype, device=p.device)
+        _checks.same_batch(q_init=q, t_init=t)
+        q_used = q * torch.where(q[:, :1] >= 0, 1.0, -1.0).to(q.dtype)
+        feat_rot = F.relu(self.rot_enc(q_used))
+        feat_trans = F.relu(self.trans_enc(t + AIM_T_EPS))
+        q0, t0 = self._decode(feat_rot, feat_trans)
+        return AimOutput(q_used, q0, t0, feat_rot, feat_trans)
+
+    def _scores(self, mlp: MLP, out: nn.Linear, cost: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+        """Logits (H,) from costs (H, M) with valid columns ``cols`` (H, M), the MLP's input padded to its width."""
+        x = torch.exp(-cost) * cols
+        x = F.pad(x, (0, mlp.in_features - x.shape[1]))
+        return out(mlp(x))[:, 0]
+
+    def _softmax_rows(self, logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Softmax of (B, K) logits over the valid rows; in training clamped to [0.01, 0.9] and renormalised."""
+        s = torch.softmax(logits.masked_fill(~valid, float("-inf")), dim=-1)
+        if self.training:
+            s = torch.where(valid, s.clamp(0.01, 0.9), torch.zeros_like(s))
+            s = s / (s.sum(-1, keepdim=True) + 1e-10)
+        return s
+
+    # ---------------------------------------------------------------------------------- forward
+    def forward(self, q_init, t_init, p1, p2, num_matches) -> PoseHeadOutput:
+        """Refine B initial poses with their matched planes.
+
+        q_init (B, 4), t_init (B, 3): initial poses (Habitat); p1, p2 (B, N, 3): matched planes n*d
+        of views 1 and 2 (OpenCV, metres), row j of p1 paired with row j of p2; num_matches (B,) int:
+        the first num_matches[b] rows of pair b are its correspondences (at most 50), the rest is
+        ignored. Returns a ``PoseHeadOutput``.
+        """
+        return self.refine(self.aim(q_init, t_init), p1, p2, num_matches)
+
+    def refine(self, aim: AimOutput, p1, p2, num_matches) -> PoseHeadOutput:
+        """``forward`` from an AIM output (the end-to-end model runs the matcher between the two)."""
+        if not isinstance(aim, AimOutput):
+            raise ValueError(f"aim: expected an AimOutput, got {type(aim).__name__}")
+        dtype, device = aim.q.dtype, aim.q.device
+        p1 = _checks.tensor(p1, "p1", trailing=(3,), ndim=3, dtype=dtype, device=device)
+        p2 = _checks.tensor(p2, "p2", trailing=(3,), ndim=3, dtype=dtype, device=device)
+        B = _checks.same_batch(aim=aim.q, p1=p1, p2=p2)
+        if p1.shape != p2.shape:
+            raise ValueError(f"p1, p2: expected the same shape (B, N, 3), got {tuple(p1.shape)} and {tuple(p2.shape)}")
+        m = _checks.counts(num_matches, "num_matches", batch=B, max_count=p1.shape[1], limit=self.num_queries, device=device)
+        M = int(m.max()) if B else 0
+        p1, p2 = p1[:, :M], p2[:, :M]
+        col_valid = torch.arange(M, device=device) < m[:, None]  # (B, M)
+        _checks.nonzero_planes(p1, col_valid, "p1")
+        _checks.nonzero_planes(p2, col_valid, "p2")
+        if self.training and B and int(m.min()) == 0:
+            raise ValueError("num_matches: the training forward needs at least one correspondence per pair "
+                             "(the official Avg and self-consistency terms divide by m)")
+        hyp_valid = torch.arange(M + 1, device=device) <= m[:, None]  # (B, M + 1)
+
+        # One-plane hypotheses, on the valid rows only (row-major: pair, then correspondence).
+        pair_of_row = torch.arange(B, device=device).repeat_interleave(m)
+        q0, t0 = aim.q.detach(), aim.t.detach()  # the official forward detaches the warp's pose
+        rows, sig_rows = geometry_rows(p1[col_valid], p2[col_valid], quat_wxyz_to_matrix(q0)[pair_of_row], t0[pair_of_row])
+        g = self.g_out(self.g_in(rows))
+        e_r = self.e_r(g)
+        e_t = self.e_t_out(self.e_t_in(torch.cat([g, e_r], dim=-1)))
+        h_r = F.relu(self.d_r(torch.cat([aim.feat_rot[pair_of_row], e_r], dim=-1)))
+        h_t = F.relu(self.d_t(torch.cat([aim.feat_trans[pair_of_row], e_t], dim=-1)))
+        q_rows, t_rows = self._decode(h_r, h_t)
+
+        first = torch.zeros_like(hyp_valid)
+        first[:, 0] = True
+        later = hyp_valid & ~first
+        feat_rot = _scatter_rows(aim.feat_rot, first) + _scatter_rows(h_r, later)
+        feat_trans = _scatter_rows(aim.feat_trans, first) + _scatter_rows(h_t, later)
+        hyp_q = _scatter_rows(aim.q, first) + _scatter_rows(q_rows, later)
+        hyp_t = _scatter_rows(aim.t, first) + _scatter_rows(t_rows, later)
+
+        # Costs and scores of the valid hypotheses against their pair's correspondences.
+        pair_of_hyp = torch.arange(B, device=device).repeat_interleave(m + 1)
+        fill = p1.new_tensor([0.0, 0.0, 1.0])  # a harmless plane in the padding columns, masked below
+        cols = col_valid[pair_of_hyp]
+        hp1 = torch.where(cols[..., None], p1[pair_of_hyp], fill)
+        hp2 = torch.where(cols[..., None], p2[pair_of_hyp], fill)
+        hq, ht = hyp_q[hyp_valid], hyp_t[hyp_valid]
+        c_rot, c_trans = hypothesis_costs(hp1, hp2, quat_wxyz_to_matrix(hq), ht)
+        c_rot, c_trans = c_rot * cols, c_trans * cols
+        z_rot = self._scores(self.rot_score_mlp, self.rot_score_out, c_rot, cols)
+        z_trans = self._scores(self.trans_score_mlp, self.trans_score_out, c_trans, cols)
+        logit_rot, logit_trans = _scatter_rows(z_rot, hyp_valid), _scatter_rows(z_trans, hyp_valid)
+        s_rot, s_trans = self._softmax_rows(logit_rot, hyp_valid), self._softmax_rows(logit_trans, hyp_valid)
+        with torch.no_grad():
+            angle, offset = normal_angle_and_offset(hp1, hp2, quat_wxyz_to_matrix(hq)[:, None], ht[:, None])
+            angle, offset = _scatter_rows(angle * cols, hyp_valid), _scatter_rows(offset * cols, hyp_valid)
+
+        cost_rot, cost_trans = _scatter_rows(c_rot, hyp_valid), _scatter_rows(c_trans, hyp_valid)
+        poses = self._fuse(aim, m, hyp_valid, hyp_q, hyp_t, feat_rot, feat_trans, cost_rot, cost_trans, s_rot, s_trans)
+        return PoseHeadOutput(
+            aim=aim, num_matches=m, hyp_valid=hyp_valid,
+            geo_rows=_scatter_rows(rows, col_valid), sig=_scatter_rows(sig_rows, col_valid),
+            hyp_q=hyp_q, hyp_t=hyp_t, hyp_feat_rot=feat_rot, hyp_feat_trans=feat_trans,
+            cost_rot=cost_rot, cost_trans=cost_trans,
+            score_logit_rot=logit_rot, score_logit_trans=logit_trans, score_rot=s_rot, score_trans=s_trans,
+            normal_angle_deg=angle, offset_diff=offset, poses=poses)
+
+    def _fuse(self, aim, m, hyp_valid, hyp_q, hyp_t, feat_rot, feat_trans, cost_rot, cost_trans, s_rot, s_trans):
+        """The four fusions (paper Sec. 4.2; official semantics of section 2.7, or 2.11 in training)."""
+        B = m.shape[0]
+        batch = torch.arange(B, device=m.device)
+
+        def weighted(w_rot, w_trans):
+            return self._decode((w_rot[..., None] * feat_rot).sum(1), (w_trans[..., None] * feat_trans).sum(1))
+
+        def rows(i_rot, i_trans):
+            return hyp_q[batch, i_rot], hyp_t[batch, i_trans]
+
+        if self.training:
+            w_avg = (hyp_valid & (torch.arange(hyp_valid.shape[1], device=m.device) > 0)).to(feat_rot.dtype)
+            w_avg = w_avg / m[:, None].to(feat_rot.dtype)
+        else:
+            # 1 / ((m + 1) + 1e-10) over rows 0..m, as the official inference
+            w_avg = hyp_valid.to(feat_rot.dtype) / ((m[:, None] + 1).to(feat_rot.dtype) + 1e-10)
+        inf = torch.tensor(float("inf"), dtype=cost_rot.dtype, device=m.device)
+        poses = {
+            "soft": weighted(s_rot, s_trans),
+            "avg": weighted(w_avg, w_avg),
+            "min-cost": rows(torch.where(hyp_valid, cost_rot.sum(-1), inf).argmin(-1),
+                             torch.where(hyp_valid, cost_trans.sum(-1), inf).argmin(-1)),
+            "max-score": rows(torch.where(hyp_valid, s_rot, -inf).argmax(-1), torch.where(hyp_valid, s_trans, -inf).argmax(-1)),
+        }
+        if not self.training:
+            none, one = (m == 0)[:, None], (m == 1)[:, None]
+            single = (hyp_q[:, min(1, hyp_q.shape[1] - 1)], hyp_t[:, min(1, hyp_t.shape[1] - 1)])
+            for name, (q, t) in poses.items():
+                q = torch.where(none, aim.q, torch.where(one, single[0], q))
+                t = torch.where(none, aim.t, torch.where(one, single[1], t))
+                poses[name] = (q, t)
+        assert set(poses) == set(FUSIONS)
+        return poses

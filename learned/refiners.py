@@ -1,0 +1,135 @@
+"""NOPE-SAC refiners: the learned one-plane head refining a problem's initial pose with its matches.
+
+``nopesac-soft``, ``nopesac-avg``, ``nopesac-mincost`` and ``nopesac-maxscore`` run ``PoseHead``
+(AIM, one-plane hypotheses, learned scoring) on each problem's candidate correspondences, in match
+order, and fuse with the named rule (official inference semantics: no match gives the AIM pose, one
+match its hypothesis). The matcher is not used: the problem's matches are the correspondences.
+The returned inliers are the official post-filter's verdict under the final pose.
+
+Frames: ``PairProblem`` is OpenCV (``cam2_from_cam1``, unit normals and offsets); the head works in
+the official Habitat axes with n*d planes. Both directions go through ``planegeom.adapters``, once
+per batch.
+
+Weights are required: ``Options.weights`` (a ``learned.save_weights`` file or an official
+checkpoint), else the shipped file ``learned.checkpoint.SHIPPED_WEIGHTS`` when it exists; without
+either the refiner refuses to be built (it never runs on random weights).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from planegeom.adapters import planes_to_nd, pose_from_official, pose_to_official
+from planegeom.pose import Pose
+from planegeom.problem import RefineResult
+from planegeom.refiners import Refiner, register
+
+from .checkpoint import SHIPPED_WEIGHTS, load_weights
+from .geometry import post_filter
+from .pose_head import NUM_QUERIES
+
+__all__ = ["NopeSACOptions", "NopeSACRefiner", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
+           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner"]
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass(frozen=True)
+class NopeSACOptions:
+    """weights: path of the weights file (None: the shipped weights, when they exist); device: a torch
+    device name; dtype: "float32" or "float64"; batch_size: problems per forward pass (bounds memory:
+    about 0.5 MB per correspondence in float32)."""
+
+    weights: str | None = None
+    device: str = "cpu"
+    dtype: str = "float32"
+    batch_size: int = 256
+
+    def __post_init__(self):
+        if self.weights is not None and not isinstance(self.weights, str):
+            raise ValueError(f"weights: expected a path string or None, got {type(self.weights).__name__}")
+        if self.dtype not in _DTYPES:
+            raise ValueError(f"dtype: expected one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError) as exc:
+            raise ValueError(f"device: {exc}") from None
+        if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
+            raise ValueError(f"batch_size: expected a positive integer, got {self.batch_size!r}")
+
+
+def _weights_path(options: NopeSACOptions) -> str:
+    if options.weights is not None:
+        return options.weights
+    if SHIPPED_WEIGHTS.is_file():
+        return str(SHIPPED_WEIGHTS)
+    raise ValueError("weights: no trained NOPE-SAC weights are shipped yet (expected at "
+                     f"{SHIPPED_WEIGHTS}); pass weights=<path> to a learned.save_weights file or an official checkpoint")
+
+
+class NopeSACRefiner(Refiner):
+    """The learned one-plane refinement with a fixed fusion rule (set by the subclasses)."""
+
+    Options = NopeSACOptions
+    fusion = "soft"
+
+    def __init__(self, options=None):
+        super().__init__(options)
+        o = self.options
+        self._head = load_weights(_weights_path(o)).pose_head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
+
+    def _solve(self, problems):
+        out = []
+        for start in range(0, len(problems), self.options.batch_size):
+            out.extend(self._solve_chunk(problems[start:start + self.options.batch_size]))
+        return out
+
+    def _solve_chunk(self, problems):
+        for i, p in enumerate(problems):
+            if p.num_matches > NUM_QUERIES:
+                raise ValueError(f"problems: item {i} has {p.num_matches} matches; the NOPE-SAC head takes at most {NUM_QUERIES}")
+        B = len(problems)
+        M = max(p.num_matches for p in problems)
+        p1 = np.zeros((B, M, 3))
+        p2 = np.zeros((B, M, 3))
+        for b, p in enumerate(problems):
+            n1, d1, n2, d2 = p.correspondences()
+            p1[b, :p.num_matches], p2[b, :p.num_matches] = planes_to_nd(n1, d1), planes_to_nd(n2, d2)
+        initial = Pose._unchecked(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
+        t_h, q_h = pose_to_official(initial)
+        counts = [p.num_matches for p in problems]
+        head = self._head
+        ref = next(head.parameters())
+        as_t = lambda a: torch.as_tensor(a, dtype=ref.dtype, device=ref.device)  # noqa: E731
+        with torch.no_grad():
+            res = head(as_t(q_h), as_t(t_h), as_t(p1), as_t(p2), torch.tensor(counts))
+            q, t = res.poses[self.fusion]
+            keep = post_filter(as_t(p1), as_t(p2), q[:, None], t[:, None]).cpu().numpy()
+        to64 = lambda x: x.detach().cpu().to(torch.float64).numpy()  # noqa: E731
+        final = pose_from_official(to64(t), to64(q), normalize=True)
+        hyp_q, hyp_t = to64(res.hyp_q), to64(res.hyp_t)
+        s_rot, s_trans = to64(res.score_rot), to64(res.score_trans)
+        results = []
+        for b, m in enumerate(counts):
+            hyps = pose_from_official(hyp_t[b, :m + 1], hyp_q[b, :m + 1], normalize=True)
+            results.append(RefineResult(
+                final[b], hyps, (s_rot[b, :m + 1].copy(), s_trans[b, :m + 1].copy()),
+                inliers=keep[b, :m].copy(), status="no-matches" if m == 0 else "ok"))
+        return results
+
+
+def _make(fusion: str, suffix: str, cls_name: str):
+    cls = type(cls_name, (NopeSACRefiner,), {
+        "name": f"nopesac-{suffix}", "fusion": fusion, "__module__": __name__,
+        "__doc__": f"NOPE-SAC learned one-plane refinement, {fusion} fusion (paper Sec. 4.2).",
+    })
+    return register(cls)
+
+
+NopeSACSoftRefiner = _make("soft", "soft", "NopeSACSoftRefiner")
+NopeSACAvgRefiner = _make("avg", "avg", "NopeSACAvgRefiner")
+NopeSACMinCostRefiner = _make("min-cost", "mincost", "NopeSACMinCostRefiner")
+NopeSACMaxScoreRefiner = _make("max-score", "maxscore", "NopeSACMaxScoreRefiner")
