@@ -62,6 +62,14 @@ def _generate(args) -> int:
     return 0
 
 
+def _synthbench(args) -> int:
+    from .synthetic_throughput import format_synthetic_report, run_synthetic_throughput
+
+    print(format_synthetic_report(run_synthetic_throughput(test_pairs=args.test_pairs, train_pairs=args.train_pairs,
+                                                           workers=args.workers, seed=args.seed)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planegeom", description=planegeom.__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"planegeom {planegeom.__version__}")
@@ -103,6 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--workers", type=_positive_int, default=1, help="processes (the output is identical)")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(func=_generate)
+
+    sb = sub.add_parser("synthbench", help="throughput of the synthetic benchmark (test set on one core, training streams)")
+    sb.add_argument("--test-pairs", type=_positive_int, default=200)
+    sb.add_argument("--train-pairs", type=_positive_int, default=1000)
+    sb.add_argument("--workers", type=_positive_int, default=2, help="processes of the parallel training stream")
+    sb.add_argument("--seed", type=int, default=0)
+    sb.set_defaults(func=_synthbench)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
     mb.add_argument("--pairs", type=_positive_int, default=10000)

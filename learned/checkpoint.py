@@ -81,6 +81,13 @@ class OfficialLoad:
     unused: tuple
 
 
+def _uninitialised() -> NopeSAC:
+    """A NopeSAC with allocated but uninitialised float32 weights (cheap; a strict load fills every entry)."""
+    with torch.device("meta"):
+        model = NopeSAC()
+    return model.to_empty(device="cpu").eval()
+
+
 def _official_key(ours: str) -> str:
     part, _, rest = ours.partition(".")
     table, prefix = {"pose_head": (POSE_HEAD_KEYS, CAMERA_HEAD_PREFIX), "matcher": (MATCHER_KEYS, MATCHING_HEAD_PREFIX)}[part]
@@ -137,7 +144,7 @@ def load_official_state_dict(state_dict, model: NopeSAC | None = None) -> Offici
     """
     what = "state_dict"
     sd = _unwrap(state_dict, what)
-    model = NopeSAC().eval() if model is None else model
+    model = _uninitialised() if model is None else model
     if not isinstance(model, NopeSAC):
         raise ValueError(f"model: expected a NopeSAC, got {type(model).__name__}")
     expected = {_official_key(k): k for k in model.state_dict()}
@@ -185,7 +192,7 @@ def load_weights(path) -> NopeSAC:
     """
     obj = read_weights(path)
     what = str(path)
-    model = NopeSAC().eval()
+    model = _uninitialised()
     if isinstance(obj, Mapping) and "planegeom_format" in obj:
         if obj["planegeom_format"] != FORMAT or not isinstance(obj.get("state_dict"), Mapping):
             raise ValueError(f"{what}: unsupported planegeom weights format {obj['planegeom_format']!r} (expected {FORMAT!r})")

@@ -56,7 +56,8 @@ from .rotations import (
     rotation_between,
     rotation_mean,
 )
-from . import observe, refiners
+from . import observe, refiners, synthetic
+from .scenes import PLANE_KINDS, RoomConfig, Scene, generate_scene
 from .dataset import Dataset, GroundTruth, PairItem, load_dataset, save_dataset
 from .problem import MP3D_UP_AXIS
 from .templates import PoseTemplates, load_templates
@@ -75,6 +76,11 @@ __all__ = [
     "__version__",
     "refiners",
     "observe",
+    "synthetic",
+    "PLANE_KINDS",
+    "RoomConfig",
+    "Scene",
+    "generate_scene",
     "Dataset",
     "GroundTruth",
     "PairItem",

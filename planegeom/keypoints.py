@@ -38,17 +38,23 @@ def _positive_int(value, name: str, *, allow_zero: bool = False) -> int:
 @dataclass(frozen=True)
 class SiftOptions:
     """OpenCV SIFT settings: max_features (0 keeps every keypoint, else the strongest ones),
-    contrast_threshold, edge_threshold and sigma as in ``cv2.SIFT_create`` (OpenCV's defaults)."""
+    contrast_threshold, edge_threshold and sigma as in ``cv2.SIFT_create`` (OpenCV's defaults);
+    image_scale in (0, 1]: detect on the image resized by this factor (area averaging), which makes
+    detection about 1 / image_scale² faster; points are returned in full-image pixels."""
 
     max_features: int = 0
     contrast_threshold: float = 0.04
     edge_threshold: float = 10.0
     sigma: float = 1.6
+    image_scale: float = 1.0
 
     def __post_init__(self):
         _positive_int(self.max_features, "max_features", allow_zero=True)
         for name in ("contrast_threshold", "edge_threshold", "sigma"):
             _checks.finite_scalar(getattr(self, name), name, positive_only=True)
+        s = _checks.finite_scalar(self.image_scale, "image_scale", positive_only=True)
+        if s > 1:
+            raise ValueError(f"image_scale: expected a factor in (0, 1], got {s}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,8 +82,15 @@ def _detect(grey: np.ndarray, options: SiftOptions) -> SiftFeatures:
 
     sift = cv2.SIFT_create(nfeatures=options.max_features, contrastThreshold=options.contrast_threshold,
                            edgeThreshold=options.edge_threshold, sigma=options.sigma)
+    s = options.image_scale
+    if s != 1.0:
+        H, W = grey.shape
+        grey = cv2.resize(grey, (max(1, round(W * s)), max(1, round(H * s))), interpolation=cv2.INTER_AREA)
+        sx, sy = grey.shape[1] / W, grey.shape[0] / H
     keypoints, descriptors = sift.detectAndCompute(grey, None)
     points = np.array([k.pt for k in keypoints], dtype=np.float64).reshape(-1, 2)
+    if s != 1.0:  # pixel centres: x_full + 0.5 = (x_small + 0.5) / scale
+        points = (points + 0.5) / np.array([sx, sy]) - 0.5
     descriptors = np.zeros((0, 128), np.float32) if descriptors is None else descriptors.astype(np.float32, copy=False)
     points.flags.writeable = False
     descriptors.flags.writeable = False

@@ -293,8 +293,8 @@ class Scene:
         xy, z = X[..., :2], X[..., 2]
         free = _inside_polygon(xy, self.footprint) & (_distance_to_boundary(xy, self.footprint) >= m)
         free &= (z >= m) & (z <= self.ceiling_height - m)
-        for corners, h in zip(self.furniture_boxes, self.furniture_heights):
-            free &= _box_signed_distance(X, corners, h) >= m
+        if len(self.furniture_heights):
+            free &= np.all(_box_signed_distance(X, self.furniture_boxes, self.furniture_heights) >= m, axis=-1)
         return free
 
 
@@ -322,15 +322,22 @@ def _distance_to_boundary(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
     return best
 
 
-def _box_signed_distance(X: np.ndarray, corners: np.ndarray, height: float) -> np.ndarray:
-    """Signed distance (...,) from points (..., 3) to the solid box over a rectangle (4, 2), z in [0, height]."""
-    centre = corners.mean(axis=0)
-    ex, ey = corners[1] - corners[0], corners[3] - corners[0]
-    half = np.array([np.linalg.norm(ex) / 2, np.linalg.norm(ey) / 2, height / 2])
-    rel = X[..., :2] - centre
-    local = np.stack([rel @ (ex / (2 * half[0])), rel @ (ey / (2 * half[1])), X[..., 2] - height / 2], axis=-1)
+def _box_signed_distance(X: np.ndarray, corners: np.ndarray, heights) -> np.ndarray:
+    """Signed distances from points (..., 3) to solid boxes over rectangles; corners (4, 2) and a
+    height give (...,), corners (F, 4, 2) and heights (F,) give (..., F); z spans [0, height]."""
+    corners = np.asarray(corners, dtype=np.float64)
+    single = corners.ndim == 2
+    c = corners[None] if single else corners
+    h = np.atleast_1d(np.asarray(heights, dtype=np.float64))
+    ex, ey = c[:, 1] - c[:, 0], c[:, 3] - c[:, 0]
+    lx, ly = np.linalg.norm(ex, axis=-1), np.linalg.norm(ey, axis=-1)
+    axes = np.stack([ex / lx[:, None], ey / ly[:, None]], axis=1)            # (F, 2, 2)
+    half = np.stack([lx / 2, ly / 2, h / 2], axis=-1)                        # (F, 3)
+    rel = X[..., None, :2] - c.mean(axis=1)                                  # (..., F, 2)
+    local = np.concatenate([np.einsum("...fi,fki->...fk", rel, axes), (X[..., None, 2] - half[:, 2])[..., None]], -1)
     q = np.abs(local) - half
-    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+    d = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+    return d[..., 0] if single else d
 
 
 def _overlap(p: np.ndarray, q: np.ndarray) -> bool:

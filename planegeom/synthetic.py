@@ -52,7 +52,7 @@ __all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pai
 
 # Stream ids of SeedSequence([seed, pair, stream]); the room uses SeedSequence([seed, room, ROOM]).
 _ROOM, _CAMERAS, _DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(8)
-_RENDER_BATCH = 8  # candidate pairs rendered per ray-casting call
+_RENDER_BATCH = 16  # candidate pairs rendered per ray-casting call
 _SCREEN_SIZE = (64, 48)  # coarse render that screens candidate pairs
 
 
@@ -172,7 +172,9 @@ def _register_presets() -> None:
             PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level))
         PRESETS[f"{family}-realistic"] = make(f"{family}-realistic", detection=_realistic_detection(),
                                               appearance=_REALISTIC_APPEARANCE, matcher=_REALISTIC_MATCHER)
-        PRESETS[f"{family}-train"] = make(f"{family}-train", pairs_per_room=8)
+        # Training streams: plane sets only (no masks are needed for the pose head), so the coarse
+        # screening render is the final one and eight consecutive pairs share a room.
+        PRESETS[f"{family}-train"] = make(f"{family}-train", pairs_per_room=8, resolution=_SCREEN_SIZE)
 
 
 _register_presets()
@@ -259,8 +261,11 @@ def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCa
                         continue
                     if preset.overlap_decay is not None and rng.random() >= np.exp(-overlap / preset.overlap_decay):
                         continue
-                    fine = _render_pairs(renderer, Pose._unchecked(a.R[k:k + 1], a.t[k:k + 1]),
-                                         Pose._unchecked(b.R[k:k + 1], b.t[k:k + 1]), preset.resolution)
+                    if preset.resolution == _SCREEN_SIZE:   # the screening render is the final one
+                        fine = tuple(x[k:k + 1] for x in coarse)
+                    else:
+                        fine = _render_pairs(renderer, Pose._unchecked(a.R[k:k + 1], a.t[k:k + 1]),
+                                             Pose._unchecked(b.R[k:k + 1], b.t[k:k + 1]), preset.resolution)
                     gt = pair_ground_truth(scene, ak, bk, *(x[0] for x in fine), K_low,
                                            min_area_fraction=preset.min_area_fraction)
                     if passes(gt):
@@ -348,11 +353,31 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
     return out
 
 
-def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0) -> Iterator[PairItem]:
-    """An endless stream of pairs ``start, start + 1, ...`` of (preset, seed), for training."""
+def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, workers: int = 1) -> Iterator[PairItem]:
+    """An endless stream of pairs ``start, start + 1, ...`` of (preset, seed), for training; with
+    ``workers`` > 1 the pairs are made by processes, in chunks of whole rooms, and arrive in order
+    (the same items as serially)."""
     preset = get_preset(preset) if isinstance(preset, str) else preset
-    cache = _RoomCache()
-    i = start
-    while True:
-        yield generate_pair(preset, seed, i, cache=cache)
-        i += 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    if workers == 1:
+        cache = _RoomCache()
+        i = start
+        while True:
+            yield generate_pair(preset, seed, i, cache=cache)
+            i += 1
+    import collections
+    import itertools
+    import multiprocessing as mp
+
+    step = max(preset.pairs_per_room, 8)
+    starts = itertools.count(start, step)
+    with mp.get_context("spawn").Pool(workers) as pool:
+        # A bounded window of chunks in flight (Pool.imap would drain the endless iterator).
+        window = collections.deque(pool.apply_async(_generate_chunk, ((preset, seed, list(range(k, k + step))),))
+                                   for k in itertools.islice(starts, 2 * workers))
+        while True:
+            items = window.popleft().get()
+            k = next(starts)
+            window.append(pool.apply_async(_generate_chunk, ((preset, seed, list(range(k, k + step))),)))
+            yield from items

@@ -19,7 +19,7 @@ import numpy as np
 from .. import _checks
 from ..costs import plane_costs
 from ..homography import SCALES, pose_from_homography
-from ..keypoints import FeatureCache, PlaneMatchOptions, plane_matches
+from ..keypoints import SiftOptions, FeatureCache, PlaneMatchOptions, plane_matches
 from ..nume_ref import NumeRef1Options, nume_ref_1
 from ..pose import Pose
 from ..problem import RefineResult
@@ -105,12 +105,14 @@ class HomoRefRefiner(ImageRefiner):
 @dataclass(frozen=True)
 class NumeRef1RefinerOptions:
     """Options of the Nume-Ref-I refiner: solver: the least-squares problem (``NumeRef1Options``);
-    keypoints: how each correspondence's keypoint matches are found; max_keypoints_per_plane: at most
-    this many of a correspondence's matches enter the pixel term (evenly spaced over them; 0 keeps all),
-    which bounds the optimisation time."""
+    keypoints: how each correspondence's keypoint matches are found (by default SIFT runs on the images
+    halved, ``SiftOptions(image_scale=0.5)``: detection dominates the refiner's time and is about four
+    times faster there, at about the same accuracy on the synthetic pairs); max_keypoints_per_plane: at
+    most this many of a correspondence's matches enter the pixel term (evenly spaced over them; 0 keeps
+    all), which bounds the optimisation time."""
 
     solver: NumeRef1Options = field(default_factory=NumeRef1Options)
-    keypoints: PlaneMatchOptions = field(default_factory=PlaneMatchOptions)
+    keypoints: PlaneMatchOptions = field(default_factory=lambda: PlaneMatchOptions(sift=SiftOptions(image_scale=0.5)))
     max_keypoints_per_plane: int = 200
 
     def __post_init__(self):

@@ -194,3 +194,15 @@ def test_plane_matches_checks_its_arguments(room):
         plane_matches(object())
     with pytest.raises(ValueError, match="options"):
         plane_matches(room.problem, SiftOptions())
+
+
+def test_half_scale_detection_returns_full_image_pixels():
+    image = box_room_pair(0).problem.image1
+    full = sift_features(image, SiftOptions())
+    half = sift_features(image, SiftOptions(image_scale=0.5))
+    assert 0 < len(half) < len(full)
+    d = np.linalg.norm(half.points[:, None, :] - full.points[None, :, :], axis=-1).min(axis=1)
+    assert np.median(d) < 1.0                     # the same corners, in full-image coordinates
+    assert half.points[:, 0].max() > 0.75 * image.shape[1]
+    with pytest.raises(ValueError, match="image_scale"):
+        SiftOptions(image_scale=1.5)

@@ -119,11 +119,16 @@ def test_rgb_preset_renders_images_and_full_resolution_masks():
     assert item.problem.planes1.masks.shape[1:] == (480, 640) and item.gt.planes2.masks.shape[1:] == (480, 640)
 
 
-def test_stream_continues_the_set():
+def test_stream_continues_the_set_serial_or_parallel():
     s = stream("mp3d-train", seed=2)
     first = [next(s) for _ in range(2)]
     again = generate("mp3d-train", 2, seed=2)
     assert first[1].gt.pose.t.tobytes() == again[1].gt.pose.t.tobytes()
+    par = stream("mp3d-train", seed=2, workers=2)
+    items = [next(par) for _ in range(2)]
+    par.close()
+    assert [it.gt.pose.t.tobytes() for it in items] == [it.gt.pose.t.tobytes() for it in first]
+    assert first[0].problem.planes1.masks.shape[1:] == (48, 64)  # training streams: coarse masks
 
 
 def test_presets_are_named_and_listed():
