@@ -70,6 +70,14 @@ def _synthbench(args) -> int:
     return 0
 
 
+def _tune(args) -> int:
+    from .tune import format_tune, run_tune
+
+    result, init = run_tune(args.preset, args.pairs, args.seed, args.methods)
+    print(format_tune(result, init, args.preset, args.pairs, args.seed))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planegeom", description=planegeom.__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"planegeom {planegeom.__version__}")
@@ -118,6 +126,13 @@ def build_parser() -> argparse.ArgumentParser:
     sb.add_argument("--workers", type=_positive_int, default=2, help="processes of the parallel training stream")
     sb.add_argument("--seed", type=int, default=0)
     sb.set_defaults(func=_synthbench)
+
+    tu = sub.add_parser("tune", help="grid-search the analytic refiners' noise-level options on a training preset")
+    tu.add_argument("--preset", default="mp3d-realistic-train")
+    tu.add_argument("--pairs", type=_positive_int, default=300)
+    tu.add_argument("--seed", type=int, default=1)
+    tu.add_argument("--methods", nargs="+", help="refiners to tune (default: all in bench.tune.GRIDS)")
+    tu.set_defaults(func=_tune)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
     mb.add_argument("--pairs", type=_positive_int, default=10000)

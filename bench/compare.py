@@ -77,11 +77,14 @@ def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
     empty = np.zeros(0)
     if missing:
         return MethodRun(name, None, empty, empty, empty, {}, f"skipped: the problems have no {', '.join(missing)}")
+    reason = cls.unavailable()
+    if reason:  # e.g. a learned refiner without trained weights
+        return MethodRun(name, None, empty, empty, empty, {}, f"unavailable: {reason}")
+    refiner = pg.refiners.get(name)
     note = ""
     if cls.slow and config.slow_pairs < len(items):
         items = items[: config.slow_pairs]
         note = f"slow replica: first {len(items)} pairs"
-    refiner = pg.refiners.get(name)
     problems = [it.problem for it in items]
     if cls.requires or cls.slow:
         results = [refiner.refine_batch([p])[0] for p in problems]

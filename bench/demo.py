@@ -41,7 +41,10 @@ def run_demo(config: DemoConfig = DemoConfig(), methods=None):
     problems = P.problems()
     summaries, ms_per_pair = {}, {}
     # Every refiner that runs on plane-only problems in milliseconds, the baseline first.
-    quick = lambda n: not (pg.refiners.refiner_class(n).requires or pg.refiners.refiner_class(n).slow)
+    def quick(name):
+        cls = pg.refiners.refiner_class(name)
+        return not (cls.requires or cls.slow or cls.unavailable())
+
     names = methods or sorted(filter(quick, pg.refiners.names()), key=lambda n: (n != "initial", n))
     for name in names:
         results = pg.refiners.get(name).refine_batch(problems)

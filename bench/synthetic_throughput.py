@@ -40,12 +40,17 @@ def run_synthetic_throughput(*, test_preset: str = "mp3d-like", test_pairs: int 
     # Parallel stream first, before this process pins itself (its workers inherit the affinity).
     if workers > 1:
         report[f"training stream, {workers} workers (pairs/s)"] = _stream_rate(train_preset, train_pairs, workers, seed)
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     report["pinning"] = _pin_one_core()
-    generate(test_preset, 5, seed + 1)  # warm-up
-    start = time.perf_counter()
-    generate(test_preset, test_pairs, seed)
-    report["test set, one core (pairs/s)"] = test_pairs / (time.perf_counter() - start)
-    report["training stream, one core (pairs/s)"] = _stream_rate(train_preset, train_pairs, 1, seed)
+    try:
+        generate(test_preset, 5, seed + 1)  # warm-up
+        start = time.perf_counter()
+        generate(test_preset, test_pairs, seed)
+        report["test set, one core (pairs/s)"] = test_pairs / (time.perf_counter() - start)
+        report["training stream, one core (pairs/s)"] = _stream_rate(train_preset, train_pairs, 1, seed)
+    finally:
+        if affinity is not None:
+            os.sched_setaffinity(0, affinity)
     return report
 
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from . import _checks
 from .geometry import normal_angle_and_offset, quat_wxyz_to_matrix
@@ -129,19 +130,23 @@ def mutual_assignment(log_assignment: torch.Tensor, threshold: float = 0.2) -> t
 class PlaneMatcher(nn.Module):
     """Plane matching between two views (paper Sec. 3.2); official attribute in brackets.
 
-    ``app_proj`` [planeApp_proj] 1x1 Conv1d 256 -> 256; ``gnn`` [gnn] 18 ``AttentionLayer``s,
+    ``app_proj`` [planeApp_proj] 1x1 Conv1d embedding_dim (256) -> dim (256); ``gnn`` [gnn] 18 ``AttentionLayer``s,
     alternating self / cross; ``desc_proj`` [planeDesc_proj] 1x1 Conv1d; ``dustbin`` [bin_score] the
     learnable Sinkhorn dustbin score (initialised to 1). Options: the geometric weights (1/8 per
     degree, 1/4 per metre), the offset clamp (5 m), Sinkhorn iterations (200) and the match
     threshold (0.2), all official defaults.
     """
 
-    def __init__(self, dim: int = 256, num_heads: int = 8, num_rounds: int = 9, *, normal_weight: float = 1.0 / 8.0,
-                 offset_weight: float = 1.0 / 4.0, max_offset: float = 5.0, sinkhorn_iters: int = 200,
-                 threshold: float = 0.2):
+    def __init__(self, dim: int = 256, num_heads: int = 8, num_rounds: int = 9, *, embedding_dim: int = 256,
+                 normal_weight: float = 1.0 / 8.0, offset_weight: float = 1.0 / 4.0, max_offset: float = 5.0,
+                 sinkhorn_iters: int = 200, threshold: float = 0.2):
         super().__init__()
+        for name, v in (("dim", dim), ("num_heads", num_heads), ("num_rounds", num_rounds), ("embedding_dim", embedding_dim)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
         self.dim = dim
-        self.app_proj = nn.Conv1d(dim, dim, kernel_size=1)
+        self.embedding_dim = embedding_dim
+        self.app_proj = nn.Conv1d(embedding_dim, dim, kernel_size=1)
         self.gnn = nn.Module()
         self.gnn.layers = nn.ModuleList(AttentionLayer(dim, num_heads) for _ in range(2 * num_rounds))
         for p in self.gnn.parameters():
@@ -155,32 +160,34 @@ class PlaneMatcher(nn.Module):
         self.sinkhorn_iters = sinkhorn_iters
         self.threshold = threshold
 
+    @staticmethod
+    def _pointwise(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
+        """A 1x1 Conv1d applied to (B, K, C) rows as the linear map it is (also for K = 0)."""
+        return F.linear(x, conv.weight[..., 0], conv.bias)
+
     def describe(self, app1: torch.Tensor, app2: torch.Tensor, valid1: torch.Tensor, valid2: torch.Tensor):
-        """Descriptors (B, K1, dim), (B, K2, dim) from appearance embeddings of the same shapes."""
-        x1 = self.app_proj(app1.transpose(1, 2)).transpose(1, 2)
-        x2 = self.app_proj(app2.transpose(1, 2)).transpose(1, 2)
+        """Descriptors (B, K1, dim), (B, K2, dim) from appearance embeddings (B, K1 / K2, embedding_dim)."""
+        x1, x2 = self._pointwise(self.app_proj, app1), self._pointwise(self.app_proj, app2)
         for i, layer in enumerate(self.gnn.layers):
             if i % 2 == 0:  # self
                 x1, x2 = layer(x1, x1, valid1), layer(x2, x2, valid2)
             else:  # cross, sequential: view 2 attends to the updated view 1
                 x1 = layer(x1, x2, valid2)
                 x2 = layer(x2, x1, valid1)
-        d1 = self.desc_proj(x1.transpose(1, 2)).transpose(1, 2)
-        d2 = self.desc_proj(x2.transpose(1, 2)).transpose(1, 2)
-        return d1, d2
+        return self._pointwise(self.desc_proj, x1), self._pointwise(self.desc_proj, x2)
 
     def forward(self, app1, app2, p1, p2, q, t, valid1=None, valid2=None) -> MatcherOutput:
         """Match the planes of B view pairs.
 
-        app1 (B, K1, 256), app2 (B, K2, 256): appearance embeddings; p1 (B, K1, 3), p2 (B, K2, 3):
+        app1 (B, K1, embedding_dim), app2 (B, K2, embedding_dim): appearance embeddings; p1 (B, K1, 3), p2 (B, K2, 3):
         planes n*d (OpenCV, metres); q (B, 4) unit, t (B, 3): the pose the geometric term uses
         (Habitat; the AIM reconstruction in the full model); valid1 (B, K1), valid2 (B, K2): optional
         bool masks, False for padding (default: all valid). Returns a ``MatcherOutput``.
         """
         p = self.dustbin
         dt, dev = p.dtype, p.device
-        app1 = _checks.tensor(app1, "app1", trailing=(self.dim,), ndim=3, dtype=dt, device=dev)
-        app2 = _checks.tensor(app2, "app2", trailing=(self.dim,), ndim=3, dtype=dt, device=dev)
+        app1 = _checks.tensor(app1, "app1", trailing=(self.embedding_dim,), ndim=3, dtype=dt, device=dev)
+        app2 = _checks.tensor(app2, "app2", trailing=(self.embedding_dim,), ndim=3, dtype=dt, device=dev)
         p1 = _checks.tensor(p1, "p1", trailing=(3,), ndim=3, dtype=dt, device=dev)
         p2 = _checks.tensor(p2, "p2", trailing=(3,), ndim=3, dtype=dt, device=dev)
         q = _checks.unit_quaternions(_checks.tensor(q, "q", trailing=(4,), ndim=2, dtype=dt, device=dev), "q")

@@ -117,24 +117,33 @@ class PoseHead(nn.Module):
     and renormalised, Avg is over rows 1..m only, and there are no special cases.
     """
 
-    def __init__(self, num_queries: int = NUM_QUERIES):
+    def __init__(self, num_queries: int = NUM_QUERIES, *, pose_dim: int = 256, geo_dim: int = 1024,
+                 decoder_dim: int = 512, score_hidden: int = 128, score_dim: int = 64):
+        """Widths (official sizes by default; ``learned.configs`` builds reduced ones): pose_dim the pose
+        features f_r, f_t (256); geo_dim G's and E_t's first part (1024); decoder_dim the hidden width of
+        E_r, E_t's second part, D_r and D_t (512); score_hidden / score_dim the scoring MLPs' (128 / 64)."""
         super().__init__()
+        for name, v in (("num_queries", num_queries), ("pose_dim", pose_dim), ("geo_dim", geo_dim),
+                        ("decoder_dim", decoder_dim), ("score_hidden", score_hidden), ("score_dim", score_dim)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
         self.num_queries = num_queries
-        self.linear_trans = nn.Linear(256, 3)
-        self.linear_rot = nn.Linear(256, 4)
-        self.rot_enc = MLP(4, 256, 256, 6)
-        self.trans_enc = MLP(3, 256, 256, 6)
-        self.g_in = MLP(8, 1024, 1024, 6)
-        self.g_out = MLP(1024, 1024, 1024, 3)
-        self.e_r = MLP(1024, 512, 256, 6)
-        self.e_t_in = MLP(1280, 1024, 1024, 3)
-        self.e_t_out = MLP(1024, 512, 256, 6)
-        self.d_r = MLP(512, 512, 256, 3)
-        self.d_t = MLP(512, 512, 256, 3)
-        self.rot_score_mlp = MLP(num_queries, 128, 64, 3)
-        self.rot_score_out = nn.Linear(64, 1)
-        self.trans_score_mlp = MLP(num_queries, 128, 64, 3)
-        self.trans_score_out = nn.Linear(64, 1)
+        P, G, D = pose_dim, geo_dim, decoder_dim
+        self.linear_trans = nn.Linear(P, 3)
+        self.linear_rot = nn.Linear(P, 4)
+        self.rot_enc = MLP(4, P, P, 6)
+        self.trans_enc = MLP(3, P, P, 6)
+        self.g_in = MLP(8, G, G, 6)
+        self.g_out = MLP(G, G, G, 3)
+        self.e_r = MLP(G, D, P, 6)
+        self.e_t_in = MLP(G + P, G, G, 3)
+        self.e_t_out = MLP(G, D, P, 6)
+        self.d_r = MLP(2 * P, D, P, 3)
+        self.d_t = MLP(2 * P, D, P, 3)
+        self.rot_score_mlp = MLP(num_queries, score_hidden, score_dim, 3)
+        self.rot_score_out = nn.Linear(score_dim, 1)
+        self.trans_score_mlp = MLP(num_queries, score_hidden, score_dim, 3)
+        self.trans_score_out = nn.Linear(score_dim, 1)
 
     # ---------------------------------------------------------------------------------- pieces
     def _decode(self, feat_rot: torch.Tensor, feat_trans: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -174,7 +183,7 @@ class PoseHead(nn.Module):
         q_init (B, 4), t_init (B, 3): initial poses (Habitat); p1, p2 (B, N, 3): matched planes n*d
         of views 1 and 2 (OpenCV, metres), row j of p1 paired with row j of p2; num_matches (B,) int:
         the first num_matches[b] rows of pair b are its correspondences (at most 50), the rest is
-        ignored. Returns a ``PoseHeadOutput``.
+        ignored (it must still be finite). Returns a ``PoseHeadOutput``.
         """
         return self.refine(self.aim(q_init, t_init), p1, p2, num_matches)
 

@@ -17,6 +17,7 @@ either the refiner refuses to be built (it never runs on random weights).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,7 +40,7 @@ _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 @dataclass(frozen=True)
 class NopeSACOptions:
-    """weights: path of the weights file (None: the shipped weights, when they exist); device: a torch
+    """weights: path of the weights file (str or path-like; None: the shipped weights, when they exist); device: a torch
     device name; dtype: "float32" or "float64"; batch_size: problems per forward pass (bounds memory:
     about 0.5 MB per correspondence in float32)."""
 
@@ -49,16 +50,24 @@ class NopeSACOptions:
     batch_size: int = 256
 
     def __post_init__(self):
+        if isinstance(self.weights, os.PathLike):
+            object.__setattr__(self, "weights", os.fspath(self.weights))
         if self.weights is not None and not isinstance(self.weights, str):
             raise ValueError(f"weights: expected a path string or None, got {type(self.weights).__name__}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype: expected one of {sorted(_DTYPES)}, got {self.dtype!r}")
         try:
-            torch.device(self.device)
+            device = torch.device(self.device)
         except (RuntimeError, TypeError) as exc:
             raise ValueError(f"device: {exc}") from None
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device: {self.device!r} requested but CUDA is not available")
         if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
             raise ValueError(f"batch_size: expected a positive integer, got {self.batch_size!r}")
+
+
+def _numpy(x: torch.Tensor) -> np.ndarray:
+    return x.detach().cpu().to(torch.float64).numpy()
 
 
 def _weights_path(options: NopeSACOptions) -> str:
@@ -75,6 +84,10 @@ class NopeSACRefiner(Refiner):
 
     Options = NopeSACOptions
     fusion = "soft"
+
+    @classmethod
+    def unavailable(cls) -> str | None:
+        return None if SHIPPED_WEIGHTS.is_file() else f"no trained weights shipped yet (expected at {SHIPPED_WEIGHTS})"
 
     def __init__(self, options=None):
         super().__init__(options)
@@ -103,15 +116,17 @@ class NopeSACRefiner(Refiner):
         counts = [p.num_matches for p in problems]
         head = self._head
         ref = next(head.parameters())
-        as_t = lambda a: torch.as_tensor(a, dtype=ref.dtype, device=ref.device)  # noqa: E731
+
+        def as_t(a):
+            return torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
+
         with torch.no_grad():
             res = head(as_t(q_h), as_t(t_h), as_t(p1), as_t(p2), torch.tensor(counts))
             q, t = res.poses[self.fusion]
             keep = post_filter(as_t(p1), as_t(p2), q[:, None], t[:, None]).cpu().numpy()
-        to64 = lambda x: x.detach().cpu().to(torch.float64).numpy()  # noqa: E731
-        final = pose_from_official(to64(t), to64(q), normalize=True)
-        hyp_q, hyp_t = to64(res.hyp_q), to64(res.hyp_t)
-        s_rot, s_trans = to64(res.score_rot), to64(res.score_trans)
+        final = pose_from_official(_numpy(t), _numpy(q), normalize=True)
+        hyp_q, hyp_t = _numpy(res.hyp_q), _numpy(res.hyp_t)
+        s_rot, s_trans = _numpy(res.score_rot), _numpy(res.score_trans)
         results = []
         for b, m in enumerate(counts):
             hyps = pose_from_official(hyp_t[b, :m + 1], hyp_q[b, :m + 1], normalize=True)

@@ -239,7 +239,9 @@ class NumeRef1Options(NumeRefOptions):
     plane with a few, less precise matches does not count as much as one with hundreds). The default
     100 reflects that keypoint matches locate a pose far more precisely than detected planes (on
     box-room pairs with 0-5 degree / 0-10 cm plane noise, 100 gave 3-9x smaller rotation errors than 1,
-    and larger weights little more); not yet tuned on training presets.
+    and larger weights little more); not yet tuned on training presets (the ``nume-ref-2`` refiner's
+    tuned plane and prior settings, 0.4 m and 3 per radian, pull exact keypoint solutions towards the
+    initial rotation, so Nume-Ref-I keeps the function defaults 0.1 m and 1 per radian).
     """
 
     pixel_huber_px: float = 2.0

@@ -3,9 +3,9 @@
 A preset is a frozen bundle of knobs: the room generator, the camera-pair sampler, the renderer's
 resolution, the visibility threshold, the overlap window and the observation models (detection,
 appearance, matching, initial pose, template classifier). Pair i of ``generate(preset, n, seed)``
-depends only on (preset, seed, i): its random streams are ``SeedSequence([seed, i, stream])``, and its
-room is room ``i // preset.pairs_per_room`` of the seed. So the same preset and seed give the same
-bytes in any order, serial or in parallel.
+depends only on (preset, seed, i): its random streams are ``SeedSequence([seed, 1, i, stream])``, and
+its room is room ``i // preset.pairs_per_room`` of the seed (``SeedSequence([seed, 2, room, attempt])``).
+So the same preset and seed give the same bytes in any order, serial or in parallel.
 
 Per pair: draw a room; place camera 1 in free space; draw ``cam2_from_cam1`` from the templates;
 reject the pair when camera 2 is outside the room or inside furniture, when the image overlap is
@@ -50,8 +50,11 @@ from .views import image_overlap, pair_ground_truth, shared_planes
 
 __all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pair", "stream", "preset_meta"]
 
-# Stream ids of SeedSequence([seed, pair, stream]); the room uses SeedSequence([seed, room, ROOM]).
-_ROOM, _CAMERAS, _DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(8)
+# Random streams: SeedSequence([seed, _PAIR, pair, stream]) and SeedSequence([seed, _ROOM, room, attempt + 1]).
+# Every key has four entries and a non-zero last one: SeedSequence pads with zeros, so keys that differ
+# only by trailing zeros would give the same stream.
+_PAIR, _ROOM = 1, 2
+_CAMERAS, _DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(1, 8)
 _RENDER_BATCH = 16  # candidate pairs rendered per ray-casting call
 _SCREEN_SIZE = (64, 48)  # coarse render that screens candidate pairs
 
@@ -161,7 +164,9 @@ _REALISTIC_MATCHER = SinkhornMatcher(dustbin=-2.0)
 
 #: The named presets. Test sets are ``mp3d-like`` and ``scannet-like`` (oracle matching among exact
 #: detections); ``*-noise-*`` are the paper's plane-noise ablation levels with oracle matching;
-#: ``*-realistic`` has detection noise, misses, spurious planes and the Sinkhorn matcher.
+#: ``*-realistic`` has detection noise, misses, spurious planes and the Sinkhorn matcher; ``*-train``
+#: and ``*-realistic-train`` are their training streams (other rooms, coarse masks), on which option
+#: defaults are tuned (``planegeom tune``), never on the test sets.
 PRESETS: dict[str, SyntheticPreset] = {}
 
 
@@ -175,6 +180,8 @@ def _register_presets() -> None:
         # Training streams: plane sets only (no masks are needed for the pose head), so the coarse
         # screening render is the final one and eight consecutive pairs share a room.
         PRESETS[f"{family}-train"] = make(f"{family}-train", pairs_per_room=8, resolution=_SCREEN_SIZE)
+        PRESETS[f"{family}-realistic-train"] = dataclasses.replace(
+            PRESETS[f"{family}-realistic"], name=f"{family}-realistic-train", pairs_per_room=8, resolution=_SCREEN_SIZE)
 
 
 _register_presets()
@@ -192,8 +199,8 @@ def preset_meta(preset: SyntheticPreset, seed: int, n: int) -> dict:
             "config": json.loads(json.dumps(dataclasses.asdict(preset), default=repr))}
 
 
-def _rng(seed: int, *key: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([int(seed), *map(int, key)]))
+def _rng(seed: int, domain: int, index: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), domain, int(index), stream]))
 
 
 class _RoomCache:
@@ -208,7 +215,7 @@ class _RoomCache:
         if key != self.key:
             from .render import SceneRenderer
 
-            scene = generate_scene(_rng(seed, room, attempt, _ROOM), preset.room)
+            scene = generate_scene(_rng(seed, _ROOM, room, attempt + 1), preset.room)
             self.key, self.value = key, (scene, SceneRenderer(scene))
         return self.value
 
@@ -231,7 +238,7 @@ def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCa
     K_low = scale_intrinsics(MP3D_K, preset.resolution)
     K_screen = scale_intrinsics(MP3D_K, _SCREEN_SIZE)
     room = index // preset.pairs_per_room
-    rng = _rng(seed, index, _CAMERAS)
+    rng = _rng(seed, _PAIR, index, _CAMERAS)
     lo, hi = preset.overlap_range
 
     def passes(gt) -> bool:
@@ -286,18 +293,18 @@ def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _Roo
         ids, _ = renderer.render(both, MP3D_K, size=(640, 480))
         gt_planes = tuple(PlaneSet(ps.normals, ps.offsets, masks=ids[v][None] == idv[:, None, None])
                           for v, (ps, idv) in enumerate(zip((gt.planes1, gt.planes2), (gt.ids1, gt.ids2))))
-    det1 = preset.detection.detect(gt_planes[0], _rng(seed, index, _DETECT1))
-    det2 = preset.detection.detect(gt_planes[1], _rng(seed, index, _DETECT2))
+    det1 = preset.detection.detect(gt_planes[0], _rng(seed, _PAIR, index, _DETECT1))
+    det2 = preset.detection.detect(gt_planes[1], _rng(seed, _PAIR, index, _DETECT2))
     labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
-    emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, index, _APPEARANCE))
-    init = preset.initial.sample(gt.pose, _rng(seed, index, _INITIAL))
-    cls = init if isinstance(preset.initial, TemplateInit) else preset.classifier.sample(gt.pose, _rng(seed, index, _CLASSIFIER))
+    emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, _PAIR, index, _APPEARANCE))
+    init = preset.initial.sample(gt.pose, _rng(seed, _PAIR, index, _INITIAL))
+    cls = init if isinstance(preset.initial, TemplateInit) else preset.classifier.sample(gt.pose, _rng(seed, _PAIR, index, _CLASSIFIER))
     p1 = PlaneSet(det1.planes.normals, det1.planes.offsets, masks=det1.planes.masks, embeddings=emb1)
     p2 = PlaneSet(det2.planes.normals, det2.planes.offsets, masks=det2.planes.masks, embeddings=emb2)
     if preset.matcher == "oracle":
         cand = oracle_matches(det1.source, det2.source, gt.matches)
     elif isinstance(preset.matcher, CorruptedMatcher):
-        cand = preset.matcher.match(det1.source, det2.source, gt.matches, _rng(seed, index, _MATCHING),
+        cand = preset.matcher.match(det1.source, det2.source, gt.matches, _rng(seed, _PAIR, index, _MATCHING),
                                     embeddings1=emb1, embeddings2=emb2)
     else:
         cand = preset.matcher.match(p1, p2, init.pose)

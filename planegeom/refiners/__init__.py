@@ -61,6 +61,11 @@ class Refiner:
         return f"{type(self).__name__}({self.options!r})"
 
     @classmethod
+    def unavailable(cls) -> str | None:
+        """Why the refiner cannot be built with its default options (e.g. no trained weights shipped), or None."""
+        return None
+
+    @classmethod
     def missing(cls, problem: PairProblem) -> list[str]:
         """The requirements ``problem`` does not meet (empty when the refiner can run on it)."""
         return [r for r in sorted(cls.requires) if not REQUIREMENTS[r](problem)]

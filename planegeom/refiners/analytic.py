@@ -93,14 +93,24 @@ class UprightClosedFormRefiner(ClosedFormRefiner):
 
 
 @dataclass(frozen=True)
-class Ransac2plOptions(RansacOptions):
-    """``RansacOptions`` with minimal sets of two correspondences."""
+class Ransac3plOptions(RansacOptions):
+    """``RansacOptions`` with the refiner's inlier thresholds, chosen by ``planegeom tune`` on 300 pairs
+    of ``mp3d-realistic-train`` (seed 1): 45° and 0.8 m (wide: with about half of the matches wrong
+    and 5° / 0.1 m plane noise, a wide consensus beats a strict one there)."""
+
+    angle_threshold_deg: float = 45.0
+    offset_threshold_m: float = 0.8
+
+
+@dataclass(frozen=True)
+class Ransac2plOptions(Ransac3plOptions):
+    """``Ransac3plOptions`` with minimal sets of two correspondences (same tuned thresholds)."""
 
     sample_size: int = 2
 
 
 class _RansacRefiner(Refiner):
-    Options = RansacOptions
+    Options = Ransac3plOptions
 
     def __init__(self, options=None):
         super().__init__(options)
@@ -137,12 +147,13 @@ class Ransac2plRefiner(_RansacRefiner):
 @dataclass(frozen=True)
 class OnePlaneRefinerOptions:
     """Scorer widths of the analytic one-plane refiners (see ``SoftInlierScorer``): rot_scale in
-    unit-normal distance, trans_scale in metres, temperature of the score softmax. The defaults are not
-    yet tuned on training presets."""
+    unit-normal distance, trans_scale in metres, temperature of the score softmax (Avg and Min-Cost
+    ignore the scorer). Defaults chosen by ``planegeom tune`` on 300 pairs of ``mp3d-realistic-train``
+    (seed 1) for the Soft fusion: 0.4, 2 m, 0.5; Max-Score has its own (``MaxScoreRefinerOptions``)."""
 
-    rot_scale: float = 0.1
-    trans_scale: float = 0.25
-    temperature: float = 1.0
+    rot_scale: float = 0.4
+    trans_scale: float = 2.0
+    temperature: float = 0.5
     upright_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self):
@@ -151,9 +162,23 @@ class OnePlaneRefinerOptions:
 
 
 @dataclass(frozen=True)
+class MaxScoreRefinerOptions(OnePlaneRefinerOptions):
+    """``OnePlaneRefinerOptions`` tuned for the Max-Score fusion (same command): 0.4 and 1 m."""
+
+    trans_scale: float = 1.0
+
+
+@dataclass(frozen=True)
 class UprightOnePlaneRefinerOptions(OnePlaneRefinerOptions):
     """``OnePlaneRefinerOptions`` with the MP3D upright axis: the initial rotation is projected onto
     the yaws about it and every hypothesis is a yaw (``upright_hypotheses``)."""
+
+    upright_axis: tuple[float, float, float] | None = MP3D_UP_AXIS
+
+
+@dataclass(frozen=True)
+class UprightMaxScoreRefinerOptions(MaxScoreRefinerOptions):
+    """``MaxScoreRefinerOptions`` with the MP3D upright axis."""
 
     upright_axis: tuple[float, float, float] | None = MP3D_UP_AXIS
 
@@ -183,14 +208,16 @@ class OnePlaneRefiner(Refiner):
         return out
 
 
+_MAXSCORE = {"max-score": (MaxScoreRefinerOptions, UprightMaxScoreRefinerOptions)}
 for _fusion, _suffix in (("avg", "avg"), ("min-cost", "mincost"), ("max-score", "maxscore"), ("soft", "soft")):
+    _free, _upright = _MAXSCORE.get(_fusion, (OnePlaneRefinerOptions, UprightOnePlaneRefinerOptions))
     register(type(f"OnePlane{_suffix.capitalize()}Refiner", (OnePlaneRefiner,), {
-        "name": f"oneplane-{_suffix}", "fusion": _fusion,
+        "name": f"oneplane-{_suffix}", "fusion": _fusion, "Options": _free,
         "__doc__": f"One-plane RANSAC, analytic hypotheses, {_fusion} fusion (paper Sec. 4.2).",
         "__module__": __name__,
     }))
     register(type(f"UprightOnePlane{_suffix.capitalize()}Refiner", (OnePlaneRefiner,), {
-        "name": f"oneplane-{_suffix}-upright", "fusion": _fusion, "Options": UprightOnePlaneRefinerOptions,
+        "name": f"oneplane-{_suffix}-upright", "fusion": _fusion, "Options": _upright,
         "__doc__": f"One-plane RANSAC with yaw-only hypotheses about the MP3D up axis, {_fusion} fusion.",
         "__module__": __name__,
     }))

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ..nume_ref import NumeRefOptions, nume_ref
 from ..pose import Pose
 from ..problem import RefineResult
 from . import Refiner, register
 
-__all__ = ["NumeRef2Refiner"]
+__all__ = ["NumeRef2Options", "NumeRef2Refiner"]
 
 _STATUS = {-1: "no-matches", 0: "max-evaluations", 1: "ok", 2: "ok", 3: "ok", 4: "ok"}
+
+
+@dataclass(frozen=True)
+class NumeRef2Options(NumeRefOptions):
+    """``NumeRefOptions`` with the refiner's defaults, chosen by ``planegeom tune`` on 300 pairs of
+    ``mp3d-realistic-train`` (seed 1): Huber scale 0.4 m, rotation-prior weight 3 per radian."""
+
+    huber_delta_m: float = 0.4
+    rot_prior_weight: float = 3.0
 
 
 @register
@@ -18,7 +29,7 @@ class NumeRef2Refiner(Refiner):
     distance with a geodesic prior towards the initial rotation; one ``least_squares`` call per problem."""
 
     name = "nume-ref-2"
-    Options = NumeRefOptions
+    Options = NumeRef2Options
 
     def _solve(self, problems):
         out = []

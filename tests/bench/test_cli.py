@@ -26,7 +26,7 @@ def test_demo_prints_every_quick_plane_only_method(capsys):
     out = capsys.readouterr().out
     for name in planegeom.refiners.names():
         cls = planegeom.refiners.refiner_class(name)
-        assert (name in out) == (not cls.requires and not cls.slow), name
+        assert (name in out) == (not cls.requires and not cls.slow and not cls.unavailable()), name
     assert "Translation" in out and "Rotation" in out and "ms/pair" in out
 
 

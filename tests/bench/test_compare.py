@@ -37,3 +37,21 @@ def test_generate_report_and_plot(capsys, tmp_path):
     text = capsys.readouterr().out
     assert "initial rotation median (deg)" in text and png.stat().st_size > 1000
     assert cli.main(["generate", "--preset", "mp3d-like", "--n", "2", "--quiet"]) == 2  # nothing would be kept
+
+
+def test_tune_reports_the_best_grid_setting():
+    from bench.tune import GRIDS, format_tune, run_tune
+
+    result, init = run_tune("mp3d-realistic-train", pairs=4, seed=9, refiners=["ransac-2pl"])
+    opts, best, default = result["ransac-2pl"]
+    assert set(opts) == set(GRIDS["ransac-2pl"]) and all(v in GRIDS["ransac-2pl"][k] for k, v in opts.items())
+    assert np.all(np.isfinite(best)) and np.all(np.isfinite(default))
+    assert "ransac-2pl" in format_tune(result, init, "mp3d-realistic-train", 4, 9)
+
+
+def test_synthbench_reports_rates():
+    from bench.synthetic_throughput import format_synthetic_report, run_synthetic_throughput
+
+    report = run_synthetic_throughput(test_pairs=2, train_pairs=4, workers=1)
+    assert report["test set, one core (pairs/s)"] > 0 and report["training stream, one core (pairs/s)"] > 0
+    assert "target" in format_synthetic_report(report)

@@ -1,6 +1,5 @@
 """NopeSAC end to end (AIM -> matcher -> refinement -> post-filter): batching, pair order, no-match pairs."""
 
-import numpy as np
 import torch
 
 import learned
@@ -76,3 +75,18 @@ def test_pairs_without_matches_return_the_aim_pose(random_model_f64):
             assert torch.equal(out.head.poses[name][0][b], out.head.aim.q[b])
             assert torch.equal(out.head.poses[name][1][b], out.head.aim.t[b])
             assert not bool(out.assignment_post[name][b].any())
+
+
+def test_views_without_planes(random_model_f64):
+    """Zero planes in a view (an empty tensor, not padding): no matches, the AIM pose, dustbin-only transport."""
+    rng = rng_of(5)
+    a1, _, q1, _ = view_pair(rng, 3, 1)
+    q, t = pose(rng)
+    empty_p, empty_a = torch.zeros(1, 0, 3, dtype=torch.float64), torch.zeros(1, 0, 256, dtype=torch.float64)
+    with torch.no_grad():
+        out = random_model_f64(torch.tensor(q)[None], torch.tensor(t)[None], torch.tensor(q1)[None], empty_p,
+                               torch.tensor(a1)[None], empty_a)
+    assert out.matching.assignment.shape == (1, 3, 0) and out.pairs.shape == (1, 0, 2)
+    assert torch.equal(out.matching.log_assignment[0, :, 0], torch.tensor([0.0, 0.0, 0.0, float("-inf")], dtype=torch.float64))
+    for name in learned.FUSIONS:
+        assert torch.equal(out.head.poses[name][0], out.head.aim.q)

@@ -153,7 +153,7 @@ def test_training_semantics(random_head):
     torch.testing.assert_close(s.sum(-1), torch.ones(3, dtype=s.dtype), atol=1e-9, rtol=0)
     assert float(torch.linalg.vector_norm(out.poses["soft"][1][0] - out.hyp_t[0, 1])) > 1e-6  # m = 1 fuses rows 0 and 1
     for b, mb in enumerate([1, 3, 8]):
-        avg_q, avg_t = head._decode(out.hyp_feat_rot[b, 1:mb + 1].mean(0), out.hyp_feat_trans[b, 1:mb + 1].mean(0))
+        _, avg_t = head._decode(out.hyp_feat_rot[b, 1:mb + 1].mean(0), out.hyp_feat_trans[b, 1:mb + 1].mean(0))
         torch.testing.assert_close(out.poses["avg"][1][b], avg_t, atol=1e-12, rtol=1e-9)
     with pytest.raises(ValueError, match="num_matches: the training forward needs at least one"):
         head(q, t, p1, p2, torch.tensor([0, 3, 8]))

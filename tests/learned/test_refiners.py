@@ -1,0 +1,117 @@
+"""The nopesac-* refiners: weights required, frames converted once at the edge, batch == single, official rules."""
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+import learned
+import learned.refiners as lr
+import planegeom as pg
+from learned.geometry import post_filter
+from planegeom import refiners
+
+NAMES = {"nopesac-soft": "soft", "nopesac-avg": "avg", "nopesac-mincost": "min-cost", "nopesac-maxscore": "max-score"}
+F = np.diag([1.0, -1.0, -1.0])
+
+
+@pytest.fixture(scope="module")
+def weights_file(tmp_path_factory, random_model_f64):
+    path = tmp_path_factory.mktemp("weights") / "random.pt"
+    learned.save_weights(copy.deepcopy(random_model_f64).float(), path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def problems():
+    """Six problems with 0, 1, 2, 5, 8 and 3 candidate matches (40 % wrong)."""
+    P = pg.random_pairs(6, pg.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=2), seed=3)
+    return [dataclasses.replace(p, matches=p.matches[:k]) for p, k in zip(P.problems(), (0, 1, 2, 5, 8, 3))]
+
+
+def expected(head: learned.PoseHead, problems, fusion: str):
+    """The head run by hand in Habitat axes (F R F, F t, scipy quaternions), converted back to OpenCV."""
+    B, M = len(problems), max(p.num_matches for p in problems)
+    p1, p2 = np.zeros((B, M, 3)), np.zeros((B, M, 3))
+    for b, p in enumerate(problems):
+        n1, d1, n2, d2 = p.correspondences()
+        p1[b, :len(d1)], p2[b, :len(d2)] = n1 * d1[:, None], n2 * d2[:, None]
+    R_h = np.stack([F @ p.initial.R @ F for p in problems])
+    t_h = np.stack([F @ p.initial.t for p in problems])
+    q_h = Rotation.from_matrix(R_h).as_quat(scalar_first=True)
+    with torch.no_grad():
+        out = head(torch.tensor(q_h), torch.tensor(t_h), torch.tensor(p1), torch.tensor(p2),
+                   torch.tensor([p.num_matches for p in problems]))
+    q, t = out.poses[fusion]
+    keep = post_filter(torch.tensor(p1), torch.tensor(p2), q[:, None], t[:, None]).numpy()
+    R = Rotation.from_quat(q.numpy(), scalar_first=True).as_matrix()
+    return [F @ R[b] @ F for b in range(B)], [F @ t[b].numpy() for b in range(B)], out, keep
+
+
+def test_refusing_to_run_without_weights():
+    assert not learned.SHIPPED_WEIGHTS.exists()
+    for name in NAMES:
+        with pytest.raises(ValueError, match="weights: no trained NOPE-SAC weights are shipped yet"):
+            refiners.get(name)
+
+
+def test_registered_names_and_options(weights_file):
+    assert set(NAMES) <= set(refiners.names())
+    for cls in (lr.NopeSACSoftRefiner, lr.NopeSACAvgRefiner, lr.NopeSACMinCostRefiner, lr.NopeSACMaxScoreRefiner):
+        assert issubclass(cls, refiners.Refiner) and refiners.refiner_class(cls.name) is cls
+    bad_options = [({"dtype": "float16"}, "dtype: expected one of"), ({"batch_size": 0}, "batch_size: expected a positive"),
+                   ({"device": "no-such-device"}, "device:"), ({"weights": 3}, "weights: expected a path")]
+    if not torch.cuda.is_available():
+        bad_options.append(({"device": "cuda"}, "device: 'cuda' requested but CUDA is not available"))
+    for bad, message in bad_options:
+        with pytest.raises(ValueError, match=message):
+            refiners.get("nopesac-soft", **bad)
+    with pytest.raises(ValueError, match="options: refiner 'nopesac-soft' has no option 'fusion'"):
+        refiners.get("nopesac-soft", weights=weights_file, fusion="avg")
+    with pytest.raises(ValueError, match="weights: no such file"):
+        refiners.get("nopesac-avg", weights=weights_file + ".missing")
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_results_are_the_head_in_habitat_axes(name, weights_file, problems, random_model_f64):
+    refiner = refiners.get(name, weights=weights_file, dtype="float64")
+    results = refiner.refine_batch(problems)
+    head = copy.deepcopy(random_model_f64.pose_head).float().double()  # the file's float32 weights, in float64
+    R, t, out, keep = expected(head, problems, NAMES[name])
+    for b, (p, res) in enumerate(zip(problems, results)):
+        m = p.num_matches
+        np.testing.assert_allclose(res.pose.R, R[b], atol=1e-9)
+        np.testing.assert_allclose(res.pose.t, t[b], atol=1e-9)
+        assert res.hypotheses.shape == (m + 1,) and res.scores[0].shape == (m + 1,) and res.inliers.shape == (m,)
+        np.testing.assert_allclose(res.scores[1], out.score_trans[b, :m + 1].numpy(), atol=1e-12)
+        np.testing.assert_array_equal(res.inliers, keep[b, :m])
+        assert res.status == ("no-matches" if m == 0 else "ok")
+    # the official rules: no match -> the AIM reconstruction (hypothesis 0); one match -> its hypothesis
+    for b, k in ((0, 0), (1, 1)):
+        np.testing.assert_allclose(results[b].pose.R, results[b].hypotheses.R[k], atol=1e-12)
+        np.testing.assert_allclose(results[b].pose.t, results[b].hypotheses.t[k], atol=1e-12)
+
+
+def test_single_problem_chunks_and_float32_agree(weights_file, problems):
+    batched = refiners.get("nopesac-soft", weights=weights_file).refine_batch(problems)
+    chunked = refiners.get("nopesac-soft", weights=weights_file, batch_size=2).refine_batch(problems)
+    exact = refiners.get("nopesac-soft", weights=weights_file, dtype="float64").refine_batch(problems)
+    for b, p in enumerate(problems):
+        one = refiners.get("nopesac-soft", weights=weights_file).refine(p) if b in (0, 3) else batched[b]
+        for other, tol in ((one, 1e-5), (chunked[b], 1e-5), (exact[b], 1e-4)):
+            np.testing.assert_allclose(other.pose.R, batched[b].pose.R, atol=tol)
+            np.testing.assert_allclose(other.pose.t, batched[b].pose.t, atol=tol)
+
+
+def test_official_checkpoint_file_and_match_limit(tmp_path, random_model_f64, problems):
+    path = tmp_path / "model_final.pth"
+    torch.save({"model": learned.official_state_dict(copy.deepcopy(random_model_f64).float())}, path)
+    r = refiners.get("nopesac-maxscore", weights=str(path))
+    res = r.refine(problems[3])
+    assert res.status == "ok" and res.hypotheses.shape == (6,)
+    P = pg.random_pairs(1, pg.RandomPairsConfig(num_planes=51), seed=0).problems()
+    with pytest.raises(ValueError, match="problems: item 0 has 51 matches; the NOPE-SAC head takes at most 50"):
+        r.refine_batch(P)
