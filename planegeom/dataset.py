@@ -110,7 +110,7 @@ def save_dataset(path, items: Sequence[PairItem], meta: dict) -> None:
         shapes = {s.masks.shape[1:] for s in sets}
         if len(shapes) != 1 or shapes != {mask_shape}:
             raise ValueError(f"items: all masks must share one resolution, got {sorted(shapes | {mask_shape})}")
-        flat = np.concatenate([s.masks.reshape(len(s), -1) for s in sets])
+        flat = np.concatenate([s.masks.reshape(len(s), int(np.prod(mask_shape))) for s in sets])
         arrays[key + "_masks"] = np.packbits(flat, axis=1)
         if key.startswith("det"):
             if any(s.embeddings is None for s in sets):

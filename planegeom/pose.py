@@ -106,13 +106,16 @@ class Pose:
     def inverse(self) -> "Pose":
         """``a_from_b`` for ``b_from_a``: R^T and -R^T t."""
         Rt = np.swapaxes(self.R, -1, -2)
-        return Pose(Rt, -np.einsum("...ij,...j->...i", Rt, self.t))
+        # The transpose of a validated rotation is one; no second check (it is on hot paths).
+        return Pose._unchecked(Rt, -np.einsum("...ij,...j->...i", Rt, self.t))
 
     def compose(self, other: "Pose") -> "Pose":
         """``c_from_a = c_from_b.compose(b_from_a)``: apply ``other`` first, then ``self``."""
         if not isinstance(other, Pose):
             raise ValueError(f"other: expected a Pose, got {type(other).__name__}")
-        return Pose(self.R @ other.R, np.einsum("...ij,...j->...i", self.R, other.t) + self.t)
+        # Products of validated rotations are rotations to rounding; only the batch shapes need checking.
+        R = self.R @ other.R
+        return Pose._unchecked(R, np.broadcast_to(np.einsum("...ij,...j->...i", self.R, other.t) + self.t, R.shape[:-1]))
 
     def apply(self, points) -> np.ndarray:
         """Transform points (..., N, 3) -> (..., N, 3); the pose's batch shape broadcasts with (...)."""

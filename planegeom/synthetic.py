@@ -156,9 +156,11 @@ def _realistic_detection() -> DetectionModel:
 
 
 #: The realistic presets' appearance and matcher: similar paint shares most of a code (group_share
-#: 0.8) and views disagree strongly (view_noise 2.9), and the dustbin is cheap enough (-2) that the
-#: matcher rather guesses than abstains; together they give about 50 % precision and 50 % recall.
-_REALISTIC_APPEARANCE = AppearanceModel(group_share=0.8, view_noise=2.9)
+#: 0.8) and views disagree strongly (view_noise 2.9 for MP3D-like rooms, 2.7 for the smaller
+#: ScanNet-like ones), and the dustbin is cheap enough (-2) that the matcher rather guesses than
+#: abstains; together they give about 50 % precision and 50 % recall.
+_REALISTIC_APPEARANCE = {"mp3d": AppearanceModel(group_share=0.8, view_noise=2.9),
+                         "scannet": AppearanceModel(group_share=0.8, view_noise=2.7)}
 _REALISTIC_MATCHER = SinkhornMatcher(dustbin=-2.0)
 
 
@@ -176,7 +178,7 @@ def _register_presets() -> None:
         for level in ("0.1m-5deg", "0.2m-10deg", "0.3m-15deg"):
             PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level))
         PRESETS[f"{family}-realistic"] = make(f"{family}-realistic", detection=_realistic_detection(),
-                                              appearance=_REALISTIC_APPEARANCE, matcher=_REALISTIC_MATCHER)
+                                              appearance=_REALISTIC_APPEARANCE[family], matcher=_REALISTIC_MATCHER)
         # Training streams: plane sets only (no masks are needed for the pose head), so the coarse
         # screening render is the final one and eight consecutive pairs share a room.
         PRESETS[f"{family}-train"] = make(f"{family}-train", pairs_per_room=8, resolution=_SCREEN_SIZE)

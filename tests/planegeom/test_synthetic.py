@@ -164,3 +164,20 @@ def test_bad_generate_arguments_and_files(tmp_path):
     np.savez(other, x=np.zeros(3))
     with pytest.raises(ValueError, match="format"):
         load_dataset(other)
+
+
+def test_file_round_trip_with_a_view_without_detections(tmp_path, realistic_items):
+    from planegeom import PairProblem, PlaneSet
+
+    item = realistic_items[0]
+    H, W = item.problem.planes1.masks.shape[1:]
+    empty = PlaneSet(np.zeros((0, 3)), np.zeros(0), masks=np.zeros((0, H, W), bool), embeddings=np.zeros((0, 256)))
+    p = item.problem
+    problem = PairProblem(empty, p.planes2, np.zeros((0, 2), np.int64), p.initial, p.K, match_scores=np.zeros(0),
+                          template_probs=p.template_probs, template_set=p.template_set)
+    gt = dataclasses.replace(item.gt, matches=np.zeros((0, 2), np.int64), source1=np.zeros(0, np.int64))
+    path = tmp_path / "empty.npz"
+    save_dataset(path, [dataclasses.replace(item, problem=problem, gt=gt)], preset_meta(get_preset("mp3d-realistic"), 3, 1))
+    back = load_dataset(path)[0]
+    assert len(back.problem.planes1) == 0 and back.problem.planes1.masks.shape == (0, H, W)
+    assert np.array_equal(back.problem.planes2.masks, p.planes2.masks)
