@@ -78,6 +78,19 @@ def _tune(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from learned.configs import get_config
+    from learned.train import train
+
+    result = train(get_config(args.config), args.preset, args.out, resume=args.resume, max_iterations=args.max_iterations,
+                   threads=args.threads, workers=args.workers, progress=not args.quiet)
+    last = next((row["validation"] for row in reversed(result.metrics) if "validation" in row), None)
+    print(f"train {args.config} on {args.preset}: {result.iteration} iterations, {result.seconds:.0f} s, checkpoints in {result.out_dir}")
+    if last:
+        print("last validation: " + ", ".join(f"{k} {v:.4g}" for k, v in last.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planegeom", description=planegeom.__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"planegeom {planegeom.__version__}")
@@ -133,6 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--seed", type=int, default=1)
     tu.add_argument("--methods", nargs="+", help="refiners to tune (default: all in bench.tune.GRIDS)")
     tu.set_defaults(func=_tune)
+
+    tr = sub.add_parser("train", help="train NOPE-SAC (pose head and matcher) on a family's synthetic training streams")
+    tr.add_argument("--preset", default="mp3d-like", help="the family (mp3d-like or scannet-like); training reads its "
+                    "*-train and *-realistic-train streams, never the test set")
+    tr.add_argument("--config", choices=("small", "paper"), default="small", help="learned.configs: reduced widths or the official sizes")
+    tr.add_argument("--out", required=True, help="output directory (checkpoints, metrics.jsonl, cached pair sets)")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    tr.add_argument("--max-iterations", type=_positive_int, help="stop after this many iterations in total (resumable)")
+    tr.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
+    tr.add_argument("--workers", type=_positive_int, default=1, help="processes generating the training pairs")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_train)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
     mb.add_argument("--pairs", type=_positive_int, default=10000)

@@ -196,6 +196,13 @@ def load_weights(path) -> NopeSAC:
     if isinstance(obj, Mapping) and "planegeom_format" in obj:
         if obj["planegeom_format"] != FORMAT or not isinstance(obj.get("state_dict"), Mapping):
             raise ValueError(f"{what}: unsupported planegeom weights format {obj['planegeom_format']!r} (expected {FORMAT!r})")
+        if obj.get("config") is not None:  # widths of a training config (e.g. ``small``)
+            from .configs import TrainConfig
+
+            try:
+                model = TrainConfig.from_dict(dict(obj["config"])).build_model().eval()
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"{what}: its training config is unusable: {exc}") from None
         sd = obj["state_dict"]
         own = model.state_dict()
         values = {k: (k, v) for k, v in sd.items() if k in own}
@@ -216,9 +223,10 @@ def load_weights(path) -> NopeSAC:
         raise ValueError(f"{what}: {exc}") from None
 
 
-def save_weights(model: NopeSAC, path) -> None:
-    """Write ``model``'s weights to ``path`` in our format (readable by ``load_weights``)."""
+def save_weights(model: NopeSAC, path, config: dict | None = None) -> None:
+    """Write ``model``'s weights to ``path`` in our format (readable by ``load_weights``); ``config``: the
+    ``TrainConfig.to_dict()`` whose widths built the model (None for the official sizes)."""
     if not isinstance(model, NopeSAC):
         raise ValueError(f"model: expected a NopeSAC, got {type(model).__name__}")
     sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-    torch.save({"planegeom_format": FORMAT, "state_dict": sd}, Path(path))
+    torch.save({"planegeom_format": FORMAT, "state_dict": sd, "config": config}, Path(path))

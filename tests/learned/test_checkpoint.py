@@ -151,3 +151,16 @@ def test_golden_state_dict_loads_with_exactly_the_rim_keys_unused(official_state
            and k[len(CAMERA):].split(".")[0] in checkpoint.RIM_ATTRIBUTES]
     assert len(rim) == 129 and loaded.unused == tuple(rim)
     assert torch.equal(loaded.model.matcher.dustbin.detach(), official_state_dict_golden[f"{MATCHING}bin_score"])
+
+
+def test_weights_of_a_reduced_config_load_with_their_widths(tmp_path):
+    from learned.checkpoint import load_weights, save_weights
+    from learned.configs import get_config
+
+    config = get_config("small")
+    model = config.build_model()
+    path = tmp_path / "small.pt"
+    save_weights(model, path, config.to_dict())
+    loaded = load_weights(path)
+    a, b = model.state_dict(), loaded.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
