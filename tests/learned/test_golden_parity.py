@@ -178,9 +178,8 @@ def test_matching_head_case(case_id, level, matching, golden_models):
     assert int(out.assignment.sum()) == case["n_assigned"]
 
 
-def test_matching_head_all_cases_in_one_batch(matching, golden_models):
-    """The 12 cases (1 x 1 ... 20 x 20 planes) padded into one batch with validity masks."""
-    cases = matching[1]
+def _padded_planes(cases):
+    """(app1, app2, p1, p2, valid1, valid2) of several matcher / pipeline cases, zero-padded to one batch."""
     B = len(cases)
     K1 = max(c["K1"] for c, _ in cases)
     K2 = max(c["K2"] for c, _ in cases)
@@ -190,6 +189,13 @@ def test_matching_head_all_cases_in_one_batch(matching, golden_models):
     for b, (c, a) in enumerate(cases):
         app1[b, :c["K1"]], app2[b, :c["K2"]], p1[b, :c["K1"]], p2[b, :c["K2"]] = a["app1"], a["app2"], a["p1"], a["p2"]
         v1[b, :c["K1"]], v2[b, :c["K2"]] = True, True
+    return app1, app2, p1, p2, v1, v2
+
+
+def test_matching_head_all_cases_in_one_batch(matching, golden_models):
+    """The 12 cases (1 x 1 ... 20 x 20 planes) padded into one batch with validity masks."""
+    cases = matching[1]
+    app1, app2, p1, p2, v1, v2 = _padded_planes(cases)
     q = np.stack([a["q"] for _, a in cases])
     t = np.stack([a["t"] for _, a in cases])
     with torch.no_grad():
@@ -236,15 +242,7 @@ def test_pipeline_case(case_id, level, pipeline, golden_models):
 def test_pipeline_all_cases_in_one_batch(pipeline, golden_models):
     """The 4 end-to-end cases padded into one batch: same pairs, poses and filtered assignments."""
     cases = pipeline[1]
-    B = len(cases)
-    K1 = max(c["K1"] for c, _ in cases)
-    K2 = max(c["K2"] for c, _ in cases)
-    app1, app2 = np.zeros((B, K1, 256)), np.zeros((B, K2, 256))
-    p1, p2 = np.zeros((B, K1, 3)), np.zeros((B, K2, 3))
-    v1, v2 = np.zeros((B, K1), bool), np.zeros((B, K2), bool)
-    for b, (c, a) in enumerate(cases):
-        app1[b, :c["K1"]], app2[b, :c["K2"]], p1[b, :c["K1"]], p2[b, :c["K2"]] = a["app1"], a["app2"], a["p1"], a["p2"]
-        v1[b, :c["K1"]], v2[b, :c["K2"]] = True, True
+    app1, app2, p1, p2, v1, v2 = _padded_planes(cases)
     q = np.stack([a["q_init"] for _, a in cases])
     t = np.stack([a["t_init"] for _, a in cases])
     with torch.no_grad():
