@@ -68,8 +68,10 @@ OTHER_PARTS = ("backbone.", "sem_seg_head.")
 OTHER_KEYS = ("pixel_mean", "pixel_std")
 
 FORMAT = "planegeom-nopesac-1"
-#: where trained weights would ship with the package (none exist yet)
-SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "nopesac.pt"
+#: the trained weights shipped with the package, per dataset family (``PairProblem.template_set``);
+#: how each was made is in ``learned/weights/README.md``
+SHIPPED_WEIGHTS = {family: Path(__file__).resolve().parent / "weights" / f"nopesac-{family}.pt"
+                   for family in ("mp3d", "scannet")}
 
 
 @dataclass(frozen=True, eq=False)

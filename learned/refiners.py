@@ -11,8 +11,9 @@ the official Habitat axes with n*d planes. Both directions go through ``planegeo
 per batch.
 
 Weights are required: ``Options.weights`` (a ``learned.save_weights`` file or an official
-checkpoint), else the shipped file ``learned.checkpoint.SHIPPED_WEIGHTS`` when it exists; without
-either the refiner refuses to be built (it never runs on random weights).
+checkpoint, used for every problem), else the shipped file of each problem's family
+(``learned.checkpoint.SHIPPED_WEIGHTS[problem.template_set]``, loaded on first use); a problem whose
+family has no weights is refused with a ValueError (the refiner never runs on random weights).
 """
 
 from __future__ import annotations
@@ -70,13 +71,12 @@ def _numpy(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().to(torch.float64).numpy()
 
 
-def _weights_path(options: NopeSACOptions) -> str:
-    if options.weights is not None:
-        return options.weights
-    if SHIPPED_WEIGHTS.is_file():
-        return str(SHIPPED_WEIGHTS)
-    raise ValueError("weights: no trained NOPE-SAC weights are shipped yet (expected at "
-                     f"{SHIPPED_WEIGHTS}); pass weights=<path> to a learned.save_weights file or an official checkpoint")
+def _shipped(family: str) -> str:
+    path = SHIPPED_WEIGHTS.get(family)
+    if path is None or not path.is_file():
+        raise ValueError(f"weights: no trained NOPE-SAC weights are shipped for {family!r} problems (expected at {path}); "
+                         "pass weights=<path> to a learned.save_weights file or an official checkpoint")
+    return str(path)
 
 
 class NopeSACRefiner(Refiner):
@@ -87,20 +87,41 @@ class NopeSACRefiner(Refiner):
 
     @classmethod
     def unavailable(cls) -> str | None:
-        return None if SHIPPED_WEIGHTS.is_file() else f"no trained weights shipped yet (expected at {SHIPPED_WEIGHTS})"
+        if any(path.is_file() for path in SHIPPED_WEIGHTS.values()):
+            return None
+        return f"no trained weights shipped yet (expected at {', '.join(map(str, SHIPPED_WEIGHTS.values()))})"
 
     def __init__(self, options=None):
         super().__init__(options)
+        self._heads = {}
+        if self.options.weights is not None:
+            self._heads[None] = self._load(self.options.weights)
+        elif self.unavailable():
+            raise ValueError(f"weights: {self.unavailable()}; pass weights=<path>")
+
+    def _load(self, path: str):
         o = self.options
-        self._head = load_weights(_weights_path(o)).pose_head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
+        return load_weights(path).pose_head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
+
+    def _head_for(self, family: str):
+        key = None if self.options.weights is not None else family
+        if key not in self._heads:
+            self._heads[key] = self._load(_shipped(family))
+        return self._heads[key]
 
     def _solve(self, problems):
-        out = []
-        for start in range(0, len(problems), self.options.batch_size):
-            out.extend(self._solve_chunk(problems[start:start + self.options.batch_size]))
+        out = [None] * len(problems)
+        families = sorted({p.template_set for p in problems})
+        for family in families:
+            index = [i for i, p in enumerate(problems) if p.template_set == family]
+            head = self._head_for(family)
+            for start in range(0, len(index), self.options.batch_size):
+                chunk = index[start:start + self.options.batch_size]
+                for i, r in zip(chunk, self._solve_chunk([problems[i] for i in chunk], head)):
+                    out[i] = r
         return out
 
-    def _solve_chunk(self, problems):
+    def _solve_chunk(self, problems, head):
         for i, p in enumerate(problems):
             if p.num_matches > NUM_QUERIES:
                 raise ValueError(f"problems: item {i} has {p.num_matches} matches; the NOPE-SAC head takes at most {NUM_QUERIES}")
@@ -114,7 +135,6 @@ class NopeSACRefiner(Refiner):
         initial = Pose._unchecked(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
         t_h, q_h = pose_to_official(initial)
         counts = [p.num_matches for p in problems]
-        head = self._head
         ref = next(head.parameters())
 
         def as_t(a):

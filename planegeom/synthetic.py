@@ -291,10 +291,10 @@ def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _Roo
     if preset.rgb:
         image1 = renderer.render_rgb(gt.world_from_cam1, MP3D_K)
         image2 = renderer.render_rgb(gt.world_from_cam2, MP3D_K)
-        both = Pose(np.stack([gt.world_from_cam1.R, gt.world_from_cam2.R]), np.stack([gt.world_from_cam1.t, gt.world_from_cam2.t]))
-        ids, _ = renderer.render(both, MP3D_K, size=(640, 480))
-        gt_planes = tuple(PlaneSet(ps.normals, ps.offsets, masks=ids[v][None] == idv[:, None, None])
-                          for v, (ps, idv) in enumerate(zip((gt.planes1, gt.planes2), (gt.ids1, gt.ids2))))
+        batch = lambda w: Pose._unchecked(w.R[None], w.t[None])
+        ids1, _, ids2, _ = _render_pairs(renderer, batch(gt.world_from_cam1), batch(gt.world_from_cam2), (640, 480))
+        gt_planes = tuple(PlaneSet(ps.normals, ps.offsets, masks=ids[0][None] == idv[:, None, None])
+                          for ps, ids, idv in ((gt.planes1, ids1, gt.ids1), (gt.planes2, ids2, gt.ids2)))
     det1 = preset.detection.detect(gt_planes[0], _rng(seed, _PAIR, index, _DETECT1))
     det2 = preset.detection.detect(gt_planes[1], _rng(seed, _PAIR, index, _DETECT2))
     labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]

@@ -51,11 +51,34 @@ def expected(head: learned.PoseHead, problems, fusion: str):
     return [F @ R[b] @ F for b in range(B)], [F @ t[b].numpy() for b in range(B)], out, keep
 
 
-def test_refusing_to_run_without_weights():
-    assert not learned.SHIPPED_WEIGHTS.exists()
+def test_refusing_to_run_without_weights(monkeypatch, tmp_path):
+    monkeypatch.setattr(lr, "SHIPPED_WEIGHTS", {f: tmp_path / f"missing-{f}.pt" for f in ("mp3d", "scannet")})
     for name in NAMES:
-        with pytest.raises(ValueError, match="weights: no trained NOPE-SAC weights are shipped yet"):
+        assert refiners.refiner_class(name).unavailable()
+        with pytest.raises(ValueError, match="weights: no trained weights shipped yet"):
             refiners.get(name)
+
+
+def test_a_family_without_shipped_weights_is_refused(monkeypatch, tmp_path, problems):
+    shipped = dict(lr.SHIPPED_WEIGHTS)
+    assert shipped["mp3d"].is_file()
+    monkeypatch.setattr(lr, "SHIPPED_WEIGHTS", {"mp3d": shipped["mp3d"], "scannet": tmp_path / "missing.pt"})
+    problem = dataclasses.replace(problems[0], template_set="mp3d")
+    scannet = dataclasses.replace(problem, template_set="scannet")
+    r = refiners.get("nopesac-soft")
+    assert r.refine(problem).pose is not None
+    with pytest.raises(ValueError, match="no trained NOPE-SAC weights are shipped for 'scannet'"):
+        r.refine(scannet)
+
+
+def test_shipped_mp3d_weights_improve_the_initial_rotation():
+    from planegeom.synthetic import generate
+
+    items = generate("mp3d-realistic-train", 60, seed=7)
+    R_gt = np.stack([it.gt.pose.R for it in items])
+    R0 = np.stack([it.problem.initial.R for it in items])
+    R = np.stack([r.pose.R for r in refiners.get("nopesac-soft").refine_batch([it.problem for it in items])])
+    assert np.median(pg.rotation_error_deg(R, R_gt)) < 0.8 * np.median(pg.rotation_error_deg(R0, R_gt))
 
 
 def test_registered_names_and_options(weights_file):
