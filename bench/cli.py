@@ -70,6 +70,15 @@ def _synthbench(args) -> int:
     return 0
 
 
+def _learnbench(args) -> int:
+    from .learned_throughput import format_learned_report, run_learned_throughput
+
+    print(format_learned_report(run_learned_throughput(pairs=args.pairs, matches=args.matches, spread=args.spread,
+                                                       loop_pairs=args.loop_pairs, repeats=args.repeats,
+                                                       threads=args.threads, seed=args.seed)))
+    return 0
+
+
 def _tune(args) -> int:
     from .tune import format_tune, run_tune
 
@@ -139,6 +148,16 @@ def build_parser() -> argparse.ArgumentParser:
     sb.add_argument("--workers", type=_positive_int, default=2, help="processes of the parallel training stream")
     sb.add_argument("--seed", type=int, default=0)
     sb.set_defaults(func=_synthbench)
+
+    lb = sub.add_parser("learnbench", help="inference throughput of the paper-size NOPE-SAC pose head (pairs/s, GFLOP/s vs torch matmul)")
+    lb.add_argument("--pairs", type=_positive_int, default=512, help="pairs in the batched call")
+    lb.add_argument("--matches", type=_positive_int, default=8, help="mean correspondences per pair")
+    lb.add_argument("--spread", type=int, default=2, help="correspondences per pair uniform in matches +- spread")
+    lb.add_argument("--loop-pairs", type=_positive_int, default=16, help="pairs also run one at a time (padded and unpadded)")
+    lb.add_argument("--repeats", type=_positive_int, default=3, help="timed rounds after a warm-up (median)")
+    lb.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
+    lb.add_argument("--seed", type=int, default=0)
+    lb.set_defaults(func=_learnbench)
 
     tu = sub.add_parser("tune", help="grid-search the analytic refiners' noise-level options on a training preset")
     tu.add_argument("--preset", default="mp3d-realistic-train")
