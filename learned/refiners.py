@@ -34,7 +34,7 @@ from .geometry import post_filter
 from .pose_head import NUM_QUERIES
 
 __all__ = ["NopeSACOptions", "NopeSACRefiner", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
-           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner"]
+           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -121,6 +121,10 @@ class NopeSACRefiner(Refiner):
                     out[i] = r
         return out
 
+    def _initial_poses(self, problems) -> Pose:
+        """The poses the head starts from (AIM embeds them): the problems' initial poses."""
+        return Pose._unchecked(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
+
     def _solve_chunk(self, problems, head):
         for i, p in enumerate(problems):
             if p.num_matches > NUM_QUERIES:
@@ -132,7 +136,7 @@ class NopeSACRefiner(Refiner):
         for b, p in enumerate(problems):
             n1, d1, n2, d2 = p.correspondences()
             p1[b, :p.num_matches], p2[b, :p.num_matches] = planes_to_nd(n1, d1), planes_to_nd(n2, d2)
-        initial = Pose._unchecked(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
+        initial = self._initial_poses(problems)
         t_h, q_h = pose_to_official(initial)
         counts = [p.num_matches for p in problems]
         ref = next(head.parameters())
@@ -162,6 +166,29 @@ def _make(fusion: str, suffix: str, cls_name: str):
         "__doc__": f"NOPE-SAC learned one-plane refinement, {fusion} fusion (paper Sec. 4.2).",
     })
     return register(cls)
+
+
+@register
+class NopeSACClsRefiner(NopeSACRefiner):
+    """NOPE-SAC-Cls: the head starts from the top-1 k-means template of the problem's pose classifier
+    (``PairProblem.template_probs``: the rotation and translation centres with the largest
+    probabilities, ``planegeom.load_templates(problem.template_set)``) instead of the problem's
+    initial pose; AIM embeds it (research/nopesac_official.md §3.2). Soft fusion."""
+
+    name = "nopesac-cls"
+    fusion = "soft"
+    requires = frozenset({"template_probs"})
+
+    def _initial_poses(self, problems) -> Pose:
+        from planegeom.templates import load_templates
+
+        poses = []
+        for i, p in enumerate(problems):
+            if p.template_probs is None:
+                raise ValueError(f"problems: item {i} has no template_probs; nopesac-cls starts from the top-1 template")
+            rot, trans = p.template_probs
+            poses.append(load_templates(p.template_set).pose(int(np.argmax(rot)), int(np.argmax(trans))))
+        return Pose._unchecked(np.stack([q.R for q in poses]), np.stack([q.t for q in poses]))
 
 
 NopeSACSoftRefiner = _make("soft", "soft", "NopeSACSoftRefiner")

@@ -12,7 +12,7 @@ import learned
 import learned.refiners as lr
 import planegeom as pg
 from learned.geometry import post_filter
-from planegeom import refiners
+from planegeom import Pose, refiners
 
 NAMES = {"nopesac-soft": "soft", "nopesac-avg": "avg", "nopesac-mincost": "min-cost", "nopesac-maxscore": "max-score"}
 F = np.diag([1.0, -1.0, -1.0])
@@ -138,3 +138,24 @@ def test_official_checkpoint_file_and_match_limit(tmp_path, random_model_f64, pr
     P = pg.random_pairs(1, pg.RandomPairsConfig(num_planes=51), seed=0).problems()
     with pytest.raises(ValueError, match="problems: item 0 has 51 matches; the NOPE-SAC head takes at most 50"):
         r.refine_batch(P)
+
+
+def test_cls_variant_starts_from_the_top_template():
+    from planegeom.synthetic import generate
+    from planegeom.templates import load_templates
+
+    items = generate("mp3d-realistic-train", 40, seed=8)
+    problems = [it.problem for it in items]
+    cls = refiners.get("nopesac-cls")
+    T = load_templates("mp3d")
+    starts = cls._initial_poses(problems)
+    for b, p in enumerate(problems):
+        top = T.pose(int(np.argmax(p.template_probs[0])), int(np.argmax(p.template_probs[1])))
+        np.testing.assert_allclose(starts.R[b], top.R, atol=1e-12)
+    # the same head as nopesac-soft, from the template pose instead of the initial pose
+    moved = [dataclasses.replace(p, initial=Pose(starts.R[b], starts.t[b])) for b, p in enumerate(problems)]
+    a = cls.refine_batch(problems)
+    b = refiners.get("nopesac-soft").refine_batch(moved)
+    np.testing.assert_allclose(np.stack([r.pose.R for r in a]), np.stack([r.pose.R for r in b]), atol=1e-6)
+    with pytest.raises(ValueError, match="template_probs"):
+        cls.refine(dataclasses.replace(problems[0], template_probs=None))
