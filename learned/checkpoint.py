@@ -135,6 +135,14 @@ def _unwrap(state_dict, what: str) -> Mapping:
     return state_dict
 
 
+def _require_official_layout(model) -> None:
+    if not isinstance(model, NopeSAC):
+        raise ValueError(f"model: expected a NopeSAC, got {type(model).__name__}")
+    if model.pose_head.scoring != "mlp50":
+        raise ValueError(f"model: its pose head scores hypotheses with {model.pose_head.scoring!r}, which has no "
+                         "official layout (only the faithful 'mlp50' scoring does)")
+
+
 def load_official_state_dict(state_dict, model: NopeSAC | None = None) -> OfficialLoad:
     """Load official NOPE-SAC weights into a ``NopeSAC`` (a new one, float32, eval mode, unless ``model``).
 
@@ -147,8 +155,7 @@ def load_official_state_dict(state_dict, model: NopeSAC | None = None) -> Offici
     what = "state_dict"
     sd = _unwrap(state_dict, what)
     model = _uninitialised() if model is None else model
-    if not isinstance(model, NopeSAC):
-        raise ValueError(f"model: expected a NopeSAC, got {type(model).__name__}")
+    _require_official_layout(model)
     expected = {_official_key(k): k for k in model.state_dict()}
     values, unused, unexpected = {}, [], []
     for key, value in sd.items():
@@ -165,8 +172,7 @@ def load_official_state_dict(state_dict, model: NopeSAC | None = None) -> Offici
 
 def official_state_dict(model: NopeSAC) -> dict:
     """Our weights in the official layout (prefixed keys, official names; no RIM keys), tensors detached."""
-    if not isinstance(model, NopeSAC):
-        raise ValueError(f"model: expected a NopeSAC, got {type(model).__name__}")
+    _require_official_layout(model)
     return {_official_key(k): v.detach().clone() for k, v in model.state_dict().items()}
 
 

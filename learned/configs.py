@@ -49,7 +49,8 @@ class Stage:
 class TrainConfig:
     """Everything a training run depends on (with the family and the output directory).
 
-    Widths: pose_dim, geo_dim, decoder_dim, score_hidden, score_dim (``PoseHead``); matcher_dim,
+    Widths: pose_dim, geo_dim, decoder_dim, score_hidden, score_dim and scoring ("mlp50", the official
+    hypothesis scoring, or "set", the permutation-invariant one) (``PoseHead``); matcher_dim,
     matcher_heads, matcher_rounds, sinkhorn_iters (``PlaneMatcher``). Optimisation: stages, batch_size
     (pairs), lr, weight_decay, random_pose_batch (AIM random poses per iteration, official 64), seed
     (batch order and random poses). Data: train_pairs and val_pairs (generated once from the family's
@@ -82,8 +83,13 @@ class TrainConfig:
     log_every: int = 50
     eval_every: int = 1000
     checkpoint_every: int = 500
+    scoring: str = "mlp50"
 
     def __post_init__(self):
+        from .pose_head import SCORINGS
+
+        if self.scoring not in SCORINGS:
+            raise ValueError(f"scoring: expected one of {', '.join(SCORINGS)}, got {self.scoring!r}")
         for name in ("pose_dim", "geo_dim", "decoder_dim", "score_hidden", "score_dim", "matcher_dim", "matcher_heads",
                      "matcher_rounds", "sinkhorn_iters", "batch_size", "random_pose_batch", "train_pairs", "val_pairs",
                      "data_seed", "log_every", "eval_every", "checkpoint_every"):
@@ -118,7 +124,7 @@ class TrainConfig:
         from .pose_head import PoseHead
 
         head = PoseHead(pose_dim=self.pose_dim, geo_dim=self.geo_dim, decoder_dim=self.decoder_dim,
-                        score_hidden=self.score_hidden, score_dim=self.score_dim)
+                        score_hidden=self.score_hidden, score_dim=self.score_dim, scoring=self.scoring)
         matcher = PlaneMatcher(self.matcher_dim, self.matcher_heads, self.matcher_rounds, sinkhorn_iters=self.sinkhorn_iters)
         return NopeSAC(head, matcher)
 
@@ -158,7 +164,10 @@ SMALL = TrainConfig("small", pose_dim=64, geo_dim=256, decoder_dim=128, score_hi
                     stages=_scaled(PAPER.stages, 10), batch_size=16, train_pairs=4000, val_pairs=200,
                     log_every=50, eval_every=500, checkpoint_every=200)
 
-CONFIGS = {"small": SMALL, "paper": PAPER}
+#: ``small`` with the permutation-invariant hypothesis scoring (``PoseHead(scoring="set")``), beyond the paper
+SMALL_PI = SMALL.replace(name="small-pi", scoring="set")
+
+CONFIGS = {"small": SMALL, "small-pi": SMALL_PI, "paper": PAPER}
 
 
 def get_config(name: str) -> TrainConfig:

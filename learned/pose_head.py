@@ -12,6 +12,9 @@ behaviour is the official ``PlaneCameraHead`` (research/nopesac_official.md sect
    correspondences by two MLPs whose input is a fixed 50 columns wide.
 4. Fusion: Soft (score-weighted pose features), Avg, Min-Cost, Max-Score.
 
+Beyond the paper, ``scoring="set"`` replaces step 3's fixed-width MLPs by ``SetScorer``: a set
+function of the hypothesis' per-correspondence costs, invariant to their order and to padding.
+
 Batching: pairs with different numbers of correspondences are computed on their valid rows only
 (``sum m`` G rows and ``sum (m + 1)`` scoring rows instead of 50 and 51 per pair); the scoring MLP
 still sees its 50 columns, zero beyond m, so the official weights apply unchanged.
@@ -35,12 +38,14 @@ from . import _checks
 from .geometry import geometry_rows, hypothesis_costs, normal_angle_and_offset, quat_wxyz_to_matrix
 from .layers import MLP
 
-__all__ = ["FUSIONS", "NUM_QUERIES", "AimOutput", "PoseHeadOutput", "PoseHead"]
+__all__ = ["FUSIONS", "NUM_QUERIES", "SCORINGS", "AimOutput", "PoseHeadOutput", "PoseHead", "SetScorer"]
 
 #: the official MODEL.SEM_SEG_HEAD.NUM_OBJECT_QUERIES: at most 50 correspondences, the scoring MLPs' input width
 NUM_QUERIES = 50
 #: added to the initial translation before TransEnc, as the official code does
 AIM_T_EPS = 1e-10
+#: hypothesis scorings: the official fixed-width MLP over the 50 cost columns, or the permutation-invariant ``SetScorer``
+SCORINGS = ("mlp50", "set")
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,6 +98,38 @@ class PoseHeadOutput:
     poses: dict
 
 
+class SetScorer(nn.Module):
+    """A permutation-invariant hypothesis scorer (beyond the paper; replaces one fixed 50-column MLP).
+
+    Each valid correspondence j of a hypothesis contributes the features (exp(-cost_rot_j),
+    exp(-cost_trans_j)) (Eq. (16) costs), embedded by ``phi`` (2 -> hidden -> hidden, ReLU after
+    each); the valid embeddings are pooled by masked mean, masked max and masked sum / ``num_queries``
+    (the sum keeps the count of agreeing planes, which the mean loses), and ``rho`` (3 * hidden ->
+    hidden -> out_dim) then ``out`` (out_dim -> 1) give the logit. Invalid (padding) columns never
+    enter, so the logit depends only on the set of valid correspondences. A hypothesis without any
+    valid correspondence pools to zeros.
+    """
+
+    def __init__(self, hidden_dim: int, out_dim: int, num_queries: int):
+        super().__init__()
+        self.num_queries = num_queries
+        self.phi = MLP(2, hidden_dim, hidden_dim, 2)
+        self.rho = MLP(3 * hidden_dim, hidden_dim, out_dim, 2)
+        self.out = nn.Linear(out_dim, 1)
+
+    def forward(self, cost_rot: torch.Tensor, cost_trans: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+        """Logits (H,) from costs cost_rot, cost_trans (H, M) (unitless, >= 0) with valid columns ``cols`` (H, M) bool."""
+        x = torch.stack([torch.exp(-cost_rot), torch.exp(-cost_trans)], dim=-1)
+        h = F.relu(self.phi(x))  # (H, M, hidden), >= 0
+        w = cols[..., None].to(h.dtype)
+        count = w.sum(1)  # (H, 1)
+        total = (h * w).sum(1)
+        mean = total / count.clamp(min=1.0)
+        peak = h.masked_fill(~cols[..., None], 0.0).amax(1) if h.shape[1] else torch.zeros_like(total)
+        pooled = torch.cat([mean, peak, total / self.num_queries], dim=-1)
+        return self.out(self.rho(pooled))[:, 0]
+
+
 def _scatter_rows(rows: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Place (P, ...) rows at the True entries of ``mask`` (B, K) in row-major order; zeros elsewhere."""
     out = rows.new_zeros(mask.shape + rows.shape[1:])
@@ -108,7 +145,9 @@ class PoseHead(nn.Module):
     geo_proj_s1; no activation between), ``e_r`` E_r (decoder_rot), ``e_t_in`` then ``e_t_out`` E_t
     (geo_proj_s2 on [g, e_r], decoder_tran), ``d_r`` D_r (decoder_rot2), ``d_t`` D_t (decoder_tran2),
     ``rot_score_mlp`` / ``rot_score_out`` and ``trans_score_mlp`` / ``trans_score_out`` the
-    hypothesis-scoring layers (normal/param_score_proj, rot/trans_score_reg).
+    hypothesis-scoring layers (normal/param_score_proj, rot/trans_score_reg); with ``scoring="set"``
+    (beyond the paper, no official counterpart) ``rot_score_set`` / ``trans_score_set`` (``SetScorer``)
+    replace those four.
     ``learned.load_official_state_dict`` loads the official weights into it.
 
     Train / eval mode follows the official forward / inference: in eval mode a pair with no
@@ -118,11 +157,15 @@ class PoseHead(nn.Module):
     """
 
     def __init__(self, num_queries: int = NUM_QUERIES, *, pose_dim: int = 256, geo_dim: int = 1024,
-                 decoder_dim: int = 512, score_hidden: int = 128, score_dim: int = 64):
+                 decoder_dim: int = 512, score_hidden: int = 128, score_dim: int = 64, scoring: str = "mlp50"):
         """Widths (official sizes by default; ``learned.configs`` builds reduced ones): pose_dim the pose
         features f_r, f_t (256); geo_dim G's and E_t's first part (1024); decoder_dim the hidden width of
-        E_r, E_t's second part, D_r and D_t (512); score_hidden / score_dim the scoring MLPs' (128 / 64)."""
+        E_r, E_t's second part, D_r and D_t (512); score_hidden / score_dim the scoring MLPs' (128 / 64).
+        scoring: "mlp50" (the official fixed-width MLPs) or "set" (``SetScorer``, same widths)."""
         super().__init__()
+        if scoring not in SCORINGS:
+            raise ValueError(f"scoring: expected one of {', '.join(SCORINGS)}, got {scoring!r}")
+        self.scoring = scoring
         for name, v in (("num_queries", num_queries), ("pose_dim", pose_dim), ("geo_dim", geo_dim),
                         ("decoder_dim", decoder_dim), ("score_hidden", score_hidden), ("score_dim", score_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -140,10 +183,14 @@ class PoseHead(nn.Module):
         self.e_t_out = MLP(G, D, P, 6)
         self.d_r = MLP(2 * P, D, P, 3)
         self.d_t = MLP(2 * P, D, P, 3)
-        self.rot_score_mlp = MLP(num_queries, score_hidden, score_dim, 3)
-        self.rot_score_out = nn.Linear(score_dim, 1)
-        self.trans_score_mlp = MLP(num_queries, score_hidden, score_dim, 3)
-        self.trans_score_out = nn.Linear(score_dim, 1)
+        if scoring == "mlp50":
+            self.rot_score_mlp = MLP(num_queries, score_hidden, score_dim, 3)
+            self.rot_score_out = nn.Linear(score_dim, 1)
+            self.trans_score_mlp = MLP(num_queries, score_hidden, score_dim, 3)
+            self.trans_score_out = nn.Linear(score_dim, 1)
+        else:
+            self.rot_score_set = SetScorer(score_hidden, score_dim, num_queries)
+            self.trans_score_set = SetScorer(score_hidden, score_dim, num_queries)
 
     # ---------------------------------------------------------------------------------- pieces
     def _decode(self, feat_rot: torch.Tensor, feat_trans: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -236,8 +283,12 @@ class PoseHead(nn.Module):
         hq, ht = hyp_q[hyp_valid], hyp_t[hyp_valid]
         c_rot, c_trans = hypothesis_costs(hp1, hp2, quat_wxyz_to_matrix(hq), ht)
         c_rot, c_trans = c_rot * cols, c_trans * cols
-        z_rot = self._scores(self.rot_score_mlp, self.rot_score_out, c_rot, cols)
-        z_trans = self._scores(self.trans_score_mlp, self.trans_score_out, c_trans, cols)
+        if self.scoring == "mlp50":
+            z_rot = self._scores(self.rot_score_mlp, self.rot_score_out, c_rot, cols)
+            z_trans = self._scores(self.trans_score_mlp, self.trans_score_out, c_trans, cols)
+        else:
+            z_rot = self.rot_score_set(c_rot, c_trans, cols)
+            z_trans = self.trans_score_set(c_rot, c_trans, cols)
         logit_rot, logit_trans = _scatter_rows(z_rot, hyp_valid), _scatter_rows(z_trans, hyp_valid)
         s_rot, s_trans = self._softmax_rows(logit_rot, hyp_valid), self._softmax_rows(logit_trans, hyp_valid)
         with torch.no_grad():

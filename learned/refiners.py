@@ -6,6 +6,10 @@ order, and fuse with the named rule (official inference semantics: no match give
 match its hypothesis). The matcher is not used: the problem's matches are the correspondences.
 The returned inliers are the official post-filter's verdict under the final pose.
 
+``nopesac-pi`` (beyond the paper) is the same refinement, Soft fusion, with a head whose hypothesis
+scoring is permutation invariant over the planes (``PoseHead(scoring="set")``, config ``small-pi``);
+its shipped weights are ``PI_WEIGHTS`` (``learned/weights/nopesac-pi-<family>.pt``).
+
 Frames: ``PairProblem`` is OpenCV (``cam2_from_cam1``, unit normals and offsets); the head works in
 the official Habitat axes with n*d planes. Both directions go through ``planegeom.adapters``, once
 per batch.
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -34,9 +39,12 @@ from .geometry import post_filter
 from .pose_head import NUM_QUERIES
 
 __all__ = ["NopeSACOptions", "NopeSACRefiner", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
-           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner"]
+           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner", "NopeSACPiRefiner", "PI_WEIGHTS"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+#: the shipped weights of ``nopesac-pi`` (permutation-invariant scoring, ``small-pi`` config), per family
+PI_WEIGHTS = {family: Path(SHIPPED_WEIGHTS[family]).parent / f"nopesac-pi-{family}.pt" for family in SHIPPED_WEIGHTS}
 
 
 @dataclass(frozen=True)
@@ -71,8 +79,8 @@ def _numpy(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().to(torch.float64).numpy()
 
 
-def _shipped(family: str) -> str:
-    path = SHIPPED_WEIGHTS.get(family)
+def _shipped(family: str, shipped: dict) -> str:
+    path = shipped.get(family)
     if path is None or not path.is_file():
         raise ValueError(f"weights: no trained NOPE-SAC weights are shipped for {family!r} problems (expected at {path}); "
                          "pass weights=<path> to a learned.save_weights file or an official checkpoint")
@@ -84,12 +92,20 @@ class NopeSACRefiner(Refiner):
 
     Options = NopeSACOptions
     fusion = "soft"
+    #: the ``PoseHead.scoring`` the weights must have (None: any)
+    scoring = None
+
+    @classmethod
+    def shipped_weights(cls) -> dict:
+        """family -> path of the shipped weights this refiner loads when ``Options.weights`` is None."""
+        return SHIPPED_WEIGHTS
 
     @classmethod
     def unavailable(cls) -> str | None:
-        if any(path.is_file() for path in SHIPPED_WEIGHTS.values()):
+        shipped = cls.shipped_weights()
+        if any(path.is_file() for path in shipped.values()):
             return None
-        return f"no trained weights shipped yet (expected at {', '.join(map(str, SHIPPED_WEIGHTS.values()))})"
+        return f"no trained weights shipped yet (expected at {', '.join(map(str, shipped.values()))})"
 
     def __init__(self, options=None):
         super().__init__(options)
@@ -101,12 +117,16 @@ class NopeSACRefiner(Refiner):
 
     def _load(self, path: str):
         o = self.options
-        return load_weights(path).pose_head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
+        head = load_weights(path).pose_head
+        if self.scoring is not None and head.scoring != self.scoring:
+            raise ValueError(f"weights: {path} holds a head with {head.scoring!r} hypothesis scoring; "
+                             f"{self.name} needs {self.scoring!r} (a small-pi training run)")
+        return head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
 
     def _head_for(self, family: str):
         key = None if self.options.weights is not None else family
         if key not in self._heads:
-            self._heads[key] = self._load(_shipped(family))
+            self._heads[key] = self._load(_shipped(family, self.shipped_weights()))
         return self._heads[key]
 
     def _solve(self, problems):
@@ -195,3 +215,18 @@ NopeSACSoftRefiner = _make("soft", "soft", "NopeSACSoftRefiner")
 NopeSACAvgRefiner = _make("avg", "avg", "NopeSACAvgRefiner")
 NopeSACMinCostRefiner = _make("min-cost", "mincost", "NopeSACMinCostRefiner")
 NopeSACMaxScoreRefiner = _make("max-score", "maxscore", "NopeSACMaxScoreRefiner")
+
+
+@register
+class NopeSACPiRefiner(NopeSACRefiner):
+    """NOPE-SAC with permutation-invariant hypothesis scoring (beyond the paper): the head of a
+    ``small-pi`` run (``PoseHead(scoring="set")``, a set function of each hypothesis' per-plane costs
+    instead of the fixed 50-column MLP), Soft fusion; weights ``PI_WEIGHTS[problem.template_set]``."""
+
+    name = "nopesac-pi"
+    fusion = "soft"
+    scoring = "set"
+
+    @classmethod
+    def shipped_weights(cls) -> dict:
+        return PI_WEIGHTS

@@ -164,3 +164,14 @@ def test_weights_of_a_reduced_config_load_with_their_widths(tmp_path):
     loaded = load_weights(path)
     a, b = model.state_dict(), loaded.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_set_scoring_heads_have_no_official_layout():
+    from learned.checkpoint import load_official_state_dict, official_state_dict
+    from learned.configs import get_config
+
+    model = get_config("small-pi").build_model()
+    with pytest.raises(ValueError, match="no official layout"):
+        official_state_dict(model)
+    with pytest.raises(ValueError, match="no official layout"):
+        load_official_state_dict({}, model)
