@@ -15,6 +15,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from planegeom import _checks
+
 __all__ = ["CONFIGS", "FAMILY_WEIGHTS", "Stage", "TrainConfig", "family_of", "get_config"]
 
 #: family -> (W_ref for ground-truth planes, W_pp for detected planes), official PLANE_CAM_WEIGHT(_PREDPLANE)
@@ -22,8 +24,7 @@ FAMILY_WEIGHTS = {"mp3d": (0.5, 0.1), "scannet": (1.0, 0.5)}
 
 
 def _positive_int(name: str, v) -> None:
-    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+    _checks.integer(v, name, minimum=1)
 
 
 @dataclass(frozen=True)

@@ -172,6 +172,22 @@ def finite_scalar(x, name: str, *, positive_only: bool = False, nonneg: bool = F
     return v
 
 
+def integer(x, name: str, *, minimum: int = 0) -> int:
+    """An integer (Python or numpy, not bool) of at least ``minimum``, else ValueError naming ``name``."""
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < minimum:
+        kind = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, f"an integer >= {minimum}")
+        raise ValueError(f"{name}: expected {kind}, got {x!r}")
+    return int(x)
+
+
+def intrinsics(K, name: str = "K") -> np.ndarray:
+    """Float64 (3, 3) camera intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."""
+    K = as_float(K, name, trailing=(3, 3))
+    if K.ndim != 2 or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or np.any(K[2] != np.array([0.0, 0.0, 1.0])):
+        raise ValueError(f"{name}: expected intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+    return K
+
+
 PLANE_FILL = {"normal": np.array([0.0, 0.0, 1.0]), "offset": 1.0}
 
 

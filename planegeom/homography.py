@@ -27,11 +27,7 @@ __all__ = ["plane_homography", "HomographyDecomposition", "decompose_homography"
 SCALES = ("initial", "offset")
 
 
-def _intrinsics(K, name: str) -> np.ndarray:
-    K = _checks.as_float(K, name, trailing=(3, 3))
-    if K.ndim != 2 or K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != np.array([0.0, 0.0, 1.0])) or np.any(K[1:, 0] != 0):
-        raise ValueError(f"{name}: expected intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
-    return K
+_intrinsics = _checks.intrinsics
 
 
 def plane_homography(R, t, n1, d1, K1, K2=None) -> np.ndarray:

@@ -29,10 +29,7 @@ __all__ = ["SiftOptions", "SiftFeatures", "FeatureCache", "sift_features", "rati
 
 
 def _positive_int(value, name: str, *, allow_zero: bool = False) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < (0 if allow_zero else 1):
-        kind = "non-negative" if allow_zero else "positive"
-        raise ValueError(f"{name}: expected a {kind} integer, got {value!r}")
-    return int(value)
+    return _checks.integer(value, name, minimum=0 if allow_zero else 1)
 
 
 @dataclass(frozen=True)

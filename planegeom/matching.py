@@ -102,8 +102,7 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
         alpha = np.broadcast_to(alpha, lead)
     except ValueError:
         raise ValueError(f"dustbin: shape {alpha.shape} does not broadcast to the batch shape {lead}") from None
-    if isinstance(iters, bool) or not isinstance(iters, (int, np.integer)) or iters < 1:
-        raise ValueError(f"iters: expected a positive integer, got {iters!r}")
+    _checks.integer(iters, "iters", minimum=1)
     rv = np.ones(lead + (K1,), bool) if row_valid is None else _checks.mask(row_valid, "row_valid", lead + (K1,))
     cv = np.ones(lead + (K2,), bool) if col_valid is None else _checks.mask(col_valid, "col_valid", lead + (K2,))
 

@@ -71,8 +71,7 @@ class NumeRefOptions:
         _checks.finite_scalar(self.huber_delta_m, "huber_delta_m", positive_only=True)
         _checks.finite_scalar(self.rot_prior_weight, "rot_prior_weight", nonneg=True)
         _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
-        if isinstance(self.max_nfev, bool) or not isinstance(self.max_nfev, (int, np.integer)) or self.max_nfev < 1:
-            raise ValueError(f"max_nfev: expected a positive integer, got {self.max_nfev!r}")
+        _checks.integer(self.max_nfev, "max_nfev", minimum=1)
         for name in ("ftol", "xtol", "gtol"):
             _checks.finite_scalar(getattr(self, name), name, positive_only=True)
 

@@ -13,6 +13,7 @@ import numpy as np
 from . import _checks
 from .planes import PlaneSet
 from .pose import Pose
+from .templates import TEMPLATE_SETS
 
 __all__ = ["PairProblem", "RefineResult", "MP3D_K", "MP3D_UP_AXIS", "pad_problems"]
 
@@ -68,9 +69,7 @@ class PairProblem:
         m = np.array(m, dtype=np.int64)
         m.flags.writeable = False
         object.__setattr__(self, "matches", m)
-        K = _checks.as_float(self.K, "K", trailing=(3, 3))
-        if K.ndim != 2 or K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != np.array([0.0, 0.0, 1.0])):
-            raise ValueError(f"K: expected intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+        K = _checks.intrinsics(self.K, "K")
         object.__setattr__(self, "K", K)
         for name in ("image1", "image2"):
             img = getattr(self, name)
@@ -83,8 +82,8 @@ class PairProblem:
             if s.shape != (m.shape[0],) or np.any((s < 0) | (s > 1)):
                 raise ValueError(f"match_scores: expected {m.shape[0]} values in [0, 1], got shape {s.shape}")
             object.__setattr__(self, "match_scores", s)
-        if self.template_set not in ("mp3d", "scannet"):
-            raise ValueError(f"template_set: expected 'mp3d' or 'scannet', got {self.template_set!r}")
+        if self.template_set not in TEMPLATE_SETS:
+            raise ValueError(f"template_set: expected one of {TEMPLATE_SETS}, got {self.template_set!r}")
         if self.template_probs is not None:
             if not isinstance(self.template_probs, tuple) or len(self.template_probs) != 2:
                 raise ValueError("template_probs: expected a tuple (rotation_probs, translation_probs)")

@@ -150,8 +150,7 @@ def ransac_planes(R0, t0, n1, d1, n2, d2, valid=None, *, options: RansacOptions 
     """
     if not isinstance(options, RansacOptions):
         raise ValueError(f"options: expected RansacOptions, got {type(options).__name__}")
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
-        raise ValueError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    _checks.integer(chunk_size, "chunk_size", minimum=1)
     planes, v = _checks.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
     R0 = _checks.rotations(R0, "R0")
     t0 = _checks.as_float(t0, "t0", trailing=(3,))

@@ -55,11 +55,7 @@ def _size(size, name: str = "size") -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
-def _intrinsics(K) -> np.ndarray:
-    K = _checks.as_float(K, "K", trailing=(3, 3))
-    if K.ndim != 2 or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or np.any(K[2] != np.array([0.0, 0.0, 1.0])):
-        raise ValueError(f"K: expected intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
-    return K
+_intrinsics = _checks.intrinsics
 
 
 def _pose(world_from_cam) -> Pose:

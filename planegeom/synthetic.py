@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _version
+from . import _checks, _version
 from .camera_pairs import CAMERA_PRESETS, CameraPairConfig, sample_first_cameras, sample_relative_pose
 from .dataset import GroundTruth, PairItem
 from .observe import (
@@ -117,9 +117,7 @@ class SyntheticPreset:
         if not 0 <= lo < hi <= 1:
             raise ValueError(f"overlap_range: expected 0 <= low < high <= 1, got {self.overlap_range}")
         for name in ("min_matches", "pairs_per_room", "max_attempts", "placements"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "min_matches" else 1):
-                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+            _checks.integer(getattr(self, name), name, minimum=0 if name == "min_matches" else 1)
 
     @property
     def mask_size(self) -> tuple[int, int]:
@@ -334,8 +332,7 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
     if not isinstance(preset, SyntheticPreset):
         raise ValueError(f"preset: expected a SyntheticPreset or a preset name, got {type(preset).__name__}")
     for name, v, low in (("n", n, 0), ("seed", seed, 0), ("workers", workers, 1), ("start", start, 0)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-            raise ValueError(f"{name}: expected an integer >= {low}, got {v!r}")
+        _checks.integer(v, name, minimum=low)
     from tqdm import tqdm
 
     indices = list(range(start, start + n))
@@ -367,8 +364,7 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
     ``workers`` > 1 the pairs are made by processes, in chunks of whole rooms, and arrive in order
     (the same items as serially)."""
     preset = get_preset(preset) if isinstance(preset, str) else preset
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    _checks.integer(workers, "workers", minimum=1)
     if workers == 1:
         cache = _RoomCache()
         i = start

@@ -36,10 +36,7 @@ def positive(x, name: str) -> float:
     return _checks.finite_scalar(x, name, positive_only=True)
 
 
-def count(x, name: str, *, minimum: int = 0) -> int:
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {x!r}")
-    return int(x)
+count = _checks.integer
 
 
 def indices(x, name: str, *, low: int = 0, high: int | None = None) -> np.ndarray:

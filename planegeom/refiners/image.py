@@ -120,9 +120,7 @@ class NumeRef1RefinerOptions:
             raise ValueError(f"solver: expected NumeRef1Options, got {type(self.solver).__name__}")
         if not isinstance(self.keypoints, PlaneMatchOptions):
             raise ValueError(f"keypoints: expected PlaneMatchOptions, got {type(self.keypoints).__name__}")
-        k = self.max_keypoints_per_plane
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise ValueError(f"max_keypoints_per_plane: expected a non-negative integer, got {k!r}")
+        _checks.integer(self.max_keypoints_per_plane, "max_keypoints_per_plane")
 
 
 _NUME_STATUS = {-1: "no-matches", 0: "max-evaluations", 1: "ok", 2: "ok", 3: "ok", 4: "ok"}
