@@ -35,8 +35,8 @@ from . import _checks
 from .pose import Pose
 from .templates import TEMPLATE_SETS, load_templates
 
-__all__ = ["CameraPairConfig", "CAMERA_PRESETS", "upright_camera", "sample_first_cameras", "sample_relative_pose",
-           "inertia_jitter"]
+__all__ = ["CameraPairConfig", "CAMERA_PRESETS", "upright_camera", "first_camera_candidates", "sample_first_cameras",
+           "sample_relative_poses", "sample_relative_pose", "inertia_jitter"]
 
 # Camera axes in the world for yaw = pitch = roll = 0: looking along +x, right = -y, down = -z (columns).
 _LEVEL_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -117,11 +117,11 @@ def inertia_jitter(templates_name: str) -> tuple[float, float]:
     return float(np.degrees(rot)), float(trans)
 
 
-def sample_first_cameras(rng: np.random.Generator, scene, config: CameraPairConfig, count: int, *,
-                         margin: float = 0.4) -> Pose:
-    """``world_from_cam`` candidates for camera 1, batched (K,) with K <= ``count``: ``count`` random
-    positions over the room's bounding box at the configured height (those outside the free space of
-    ``scene`` dropped), each with a uniform yaw and the configured tilt."""
+def first_camera_candidates(rng: np.random.Generator, scene, config: CameraPairConfig, count: int, *,
+                            margin: float = 0.4) -> tuple[Pose, np.ndarray]:
+    """``count`` random camera-1 placements: ``world_from_cam`` (count,) at uniform positions over the
+    room's bounding box at the configured height, each with a uniform yaw and the configured tilt, and
+    (count,) bool, which of them lie in the free space of ``scene`` (``margin`` metres)."""
     lo = scene.footprint.min(axis=0)
     hi = scene.footprint.max(axis=0)
     xy = rng.uniform(lo, hi, size=(count, 2))
@@ -130,8 +130,15 @@ def sample_first_cameras(rng: np.random.Generator, scene, config: CameraPairConf
     pitch = config.pitch_deg + config.pitch_std_deg * rng.standard_normal(count)
     roll = config.roll_std_deg * rng.standard_normal(count)
     C = np.column_stack([xy, z])
-    ok = scene.free_space(C, margin=margin)
-    return upright_camera(C[ok], yaw[ok], pitch[ok], roll[ok])
+    return upright_camera(C, yaw, pitch, roll), scene.free_space(C, margin=margin)
+
+
+def sample_first_cameras(rng: np.random.Generator, scene, config: CameraPairConfig, count: int, *,
+                         margin: float = 0.4) -> Pose:
+    """``world_from_cam`` candidates for camera 1, batched (K,) with K <= ``count``: the
+    ``first_camera_candidates`` that lie in the free space."""
+    w, free = first_camera_candidates(rng, scene, config, count, margin=margin)
+    return Pose._unchecked(w.R[free], w.t[free])
 
 
 @lru_cache(maxsize=None)
@@ -144,25 +151,32 @@ def _template_arrays(name: str):
             inertia_jitter(name))
 
 
-def sample_relative_pose(rng: np.random.Generator, config: CameraPairConfig) -> tuple[Pose, int, int]:
-    """One relative pose ``cam2_from_cam1`` (OpenCV) drawn from the templates, with its
-    (rotation template, translation template) indices. For upright configs the rotation is a yaw
-    about camera 1's up axis and the translation is orthogonal to it, exactly."""
+def sample_relative_poses(rng: np.random.Generator, config: CameraPairConfig,
+                          count: int) -> tuple[Pose, np.ndarray, np.ndarray]:
+    """``count`` relative poses ``cam2_from_cam1`` (OpenCV), batched (count,), drawn from the templates,
+    with their (count,) rotation and translation template indices. For upright configs each rotation
+    is a yaw about camera 1's up axis and each translation is orthogonal to it, exactly."""
     R_all, rv_all, t_all, cdf_r, cdf_t, (rot_rms, trans_rms) = _template_arrays(config.templates)
-    u = rng.random(2)
-    ri = min(int(np.searchsorted(cdf_r, u[0], side="right")), len(cdf_r) - 1)
-    ti = min(int(np.searchsorted(cdf_t, u[1], side="right")), len(cdf_t) - 1)
+    u = rng.random((count, 2))
+    ri = np.minimum(np.searchsorted(cdf_r, u[:, 0], side="right"), len(cdf_r) - 1)
+    ti = np.minimum(np.searchsorted(cdf_t, u[:, 1], side="right"), len(cdf_t) - 1)
     rot_rms *= config.jitter_scale
     trans_rms *= config.jitter_scale
     if config.upright:
         up = _up_axis_in_camera(config.pitch_deg)
         # The template's signed yaw about `up` (its rotation axis is `up` to 1e-15), plus jitter.
-        yaw = float(rv_all[ri] @ up) + np.radians(rot_rms) * rng.standard_normal()
-        R = Rotation.from_rotvec(yaw * up).as_matrix()
-        t = t_all[ti] + trans_rms * rng.standard_normal(3)
-        t = t - (t @ up) * up
+        yaw = rv_all[ri] @ up + np.radians(rot_rms) * rng.standard_normal(count)
+        R = Rotation.from_rotvec(yaw[:, None] * up).as_matrix()
+        t = t_all[ti] + trans_rms * rng.standard_normal((count, 3))
+        t = t - (t @ up)[:, None] * up
     else:
-        jitter = Rotation.from_rotvec(np.radians(rot_rms / np.sqrt(3.0)) * rng.standard_normal(3)).as_matrix()
+        jitter = Rotation.from_rotvec(np.radians(rot_rms / np.sqrt(3.0)) * rng.standard_normal((count, 3))).as_matrix()
         R = jitter @ R_all[ri]
-        t = t_all[ti] + trans_rms * rng.standard_normal(3)
+        t = t_all[ti] + trans_rms * rng.standard_normal((count, 3))
     return Pose._unchecked(R, t), ri, ti
+
+
+def sample_relative_pose(rng: np.random.Generator, config: CameraPairConfig) -> tuple[Pose, int, int]:
+    """One relative pose of ``sample_relative_poses``, with its (rotation, translation) template indices."""
+    pose, ri, ti = sample_relative_poses(rng, config, 1)
+    return Pose._unchecked(pose.R[0], pose.t[0]), int(ri[0]), int(ti[0])

@@ -81,6 +81,12 @@ def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
         return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
 
 
+def _logsumexp_finite(x: np.ndarray, axis: int) -> np.ndarray:
+    """``_logsumexp`` of arrays whose maxima along ``axis`` are all finite (the same bytes, fewer steps)."""
+    m = np.max(x, axis=axis, keepdims=True)
+    return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
+
+
 def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=None) -> np.ndarray:
     """Log-domain Sinkhorn optimal transport with a dustbin row and column (SuperGlue / NOPE-SAC).
 
@@ -127,10 +133,20 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
     u = np.zeros(lead + (K1 + 1,))
     v = np.zeros(lead + (K2 + 1,))
     finite_mu, finite_nu = np.isfinite(log_mu), np.isfinite(log_nu)
+    dense = bool(finite_mu.all() and finite_nu.all())   # no padding: every row and column takes part
     with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
         for _ in range(iters):
-            u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
-            v = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
+            if dense:
+                u = log_mu - _logsumexp_finite(Z + v[..., None, :], axis=-1)
+                v_next = log_nu - _logsumexp_finite(Z + u[..., :, None], axis=-2)
+            else:
+                u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
+                v_next = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
+            # u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping
+            # there gives the same bytes as running all ``iters``.
+            if np.array_equal(v_next, v):
+                break
+            v = v_next
     return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
 
 

@@ -83,7 +83,8 @@ class Pose:
         if not self.shape:
             raise IndexError("an unbatched Pose cannot be indexed")
         index = index if isinstance(index, tuple) else (index,)
-        return Pose(self.R[index + (slice(None), slice(None))], self.t[index + (slice(None),)])
+        # Entries of a validated batch are valid: no second check (it is on hot paths).
+        return Pose._unchecked(self.R[index + (slice(None), slice(None))], self.t[index + (slice(None),)])
 
     def __repr__(self) -> str:
         if not self.shape:

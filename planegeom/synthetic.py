@@ -1,17 +1,20 @@
 """The synthetic sparse-view benchmark: presets, and pairs generated from them (serial or parallel).
 
 A preset is a frozen bundle of knobs: the room generator, the camera-pair sampler, the renderer's
-resolution, the visibility threshold, the overlap window and the observation models (detection,
+resolutions, the visibility threshold, the overlap window and the observation models (detection,
 appearance, matching, initial pose, template classifier). Pair i of ``generate(preset, n, seed)``
-depends only on (preset, seed, i): its random streams are ``SeedSequence([seed, 1, i, stream])``, and
-its room is room ``i // preset.pairs_per_room`` of the seed (``SeedSequence([seed, 2, room, attempt])``).
-So the same preset and seed give the same bytes in any order, serial or in parallel.
+depends only on (preset, seed, i): it is pair ``i % preset.pairs_per_room`` of room
+``i // preset.pairs_per_room``, whose scene comes from ``SeedSequence([seed, 2, room, attempt])`` and
+whose camera pairs from ``SeedSequence([seed, 3, room, attempt])``; its observations come from
+``SeedSequence([seed, 1, i, stream])``. So the same preset and seed give the same bytes in any order,
+serial or in parallel.
 
-Per pair: draw a room; place camera 1 in free space; draw ``cam2_from_cam1`` from the templates;
-reject the pair when camera 2 is outside the room or inside furniture, when the image overlap is
-outside ``overlap_range`` or when fewer than ``min_matches`` planes are visible in both views (over
-``min_area_fraction`` of each image); then observe: detections of each view, appearance embeddings,
-the initial pose, the template classifier, candidate matches.
+Per room: draw the scene; draw relative poses ``cam2_from_cam1`` from the templates, each tried at
+random camera-1 placements in free space; reject a candidate when camera 2 is outside the room or
+inside furniture, when the image overlap is outside ``overlap_range`` or when fewer than
+``min_matches`` planes are visible in both views (over ``min_area_fraction`` of each image). Per pair:
+observe the detections of each view, appearance embeddings, the initial pose, the template
+classifier, candidate matches.
 
 Convention: OpenCV cameras, metres, ``cam2_from_cam1``; K is the 640 x 480 MP3D intrinsics for every
 preset (masks at a lower resolution cover the same field of view, see ``render.scale_intrinsics``).
@@ -27,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _checks, _version
-from .camera_pairs import CAMERA_PRESETS, CameraPairConfig, sample_first_cameras, sample_relative_pose
+from .camera_pairs import CAMERA_PRESETS, CameraPairConfig, first_camera_candidates, sample_relative_poses
 from .dataset import GroundTruth, PairItem
 from .observe import (
     AppearanceModel,
@@ -50,13 +53,13 @@ from .views import image_overlap, pair_ground_truth, shared_planes
 
 __all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pair", "stream", "preset_meta"]
 
-# Random streams: SeedSequence([seed, _PAIR, pair, stream]) and SeedSequence([seed, _ROOM, room, attempt + 1]).
-# Every key has four entries and a non-zero last one: SeedSequence pads with zeros, so keys that differ
-# only by trailing zeros would give the same stream.
-_PAIR, _ROOM = 1, 2
-_CAMERAS, _DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(1, 8)
-_RENDER_BATCH = 16  # candidate pairs rendered per ray-casting call
-_SCREEN_SIZE = (64, 48)  # coarse render that screens candidate pairs
+# Random streams: SeedSequence([seed, _PAIR, pair, stream]), SeedSequence([seed, _ROOM, room, attempt + 1])
+# and SeedSequence([seed, _ROOM_CAMERAS, room, attempt + 1]). Every key has four entries and a non-zero
+# last one: SeedSequence pads with zeros, so keys that differ only by trailing zeros would give the same
+# stream.
+_PAIR, _ROOM, _ROOM_CAMERAS = 1, 2, 3
+_DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(2, 8)
+_BLOCK_PER_PAIR = 2  # relative poses screened together per pair still missing from a room
 
 
 @dataclass(frozen=True)
@@ -66,7 +69,8 @@ class SyntheticPreset:
     matcher: "oracle", a ``CorruptedMatcher`` or a ``SinkhornMatcher``; initial: the initial-pose
     model; classifier: the template classifier whose probabilities go into
     ``PairProblem.template_probs`` (when ``initial`` is a ``TemplateInit`` its own result is used);
-    resolution: (W, H) of the plane-id / depth renders and of the masks; rgb: also render 640 x 480
+    resolution: (W, H) of the plane-id / depth renders and of the masks; screen_resolution: (W, H) of
+    the coarse render that screens candidate pairs (at most ``resolution``); rgb: also render 640 x 480
     textured images (masks then come at 640 x 480); min_area_fraction: share of the image a plane must
     cover to count as visible; overlap_range: accepted image overlap; min_matches: least number of
     planes visible in both views; pairs_per_room: consecutive pairs sharing a room; max_attempts:
@@ -86,6 +90,7 @@ class SyntheticPreset:
     initial: object = field(default_factory=lambda: RegressionInit.preset("mp3d"))
     classifier: TemplateInit = field(default_factory=lambda: TemplateInit.preset("mp3d"))
     resolution: tuple[int, int] = (160, 120)
+    screen_resolution: tuple[int, int] = (64, 48)
     rgb: bool = False
     min_area_fraction: float = 0.01
     overlap_range: tuple[float, float] = (0.005, 0.70)
@@ -104,9 +109,12 @@ class SyntheticPreset:
         if self.classifier.template_set != self.cameras.templates:
             raise ValueError(f"classifier: its template set {self.classifier.template_set!r} differs from the "
                              f"cameras' {self.cameras.templates!r}")
-        W, H = self.resolution
-        if not (isinstance(W, int) and isinstance(H, int) and 8 <= W <= 640 and 8 <= H <= 480 and W * 3 == H * 4):
-            raise ValueError(f"resolution: expected (W, H) integers with a 4:3 aspect, at most 640 x 480, got {self.resolution}")
+        for name in ("resolution", "screen_resolution"):
+            W, H = getattr(self, name)
+            if not (isinstance(W, int) and isinstance(H, int) and 8 <= W <= 640 and 8 <= H <= 480 and W * 3 == H * 4):
+                raise ValueError(f"{name}: expected (W, H) integers with a 4:3 aspect, at most 640 x 480, got {(W, H)}")
+        if self.screen_resolution[0] > self.resolution[0]:
+            raise ValueError(f"screen_resolution: expected at most resolution {self.resolution}, got {self.screen_resolution}")
         if not 0 < self.min_area_fraction < 1:
             raise ValueError(f"min_area_fraction: expected a value in (0, 1), got {self.min_area_fraction}")
         if not (isinstance(self.camera_margin_m, (int, float)) and 0 < self.camera_margin_m < 2):
@@ -168,6 +176,7 @@ _REALISTIC_MATCHER = SinkhornMatcher(dustbin=-2.0)
 #: and ``*-realistic-train`` are their training streams (other rooms, coarse masks), on which option
 #: defaults are tuned (``planegeom tune``), never on the test sets.
 PRESETS: dict[str, SyntheticPreset] = {}
+_TRAIN = dict(pairs_per_room=8, resolution=(64, 48), screen_resolution=(32, 24))
 
 
 def _register_presets() -> None:
@@ -177,12 +186,11 @@ def _register_presets() -> None:
             PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level))
         PRESETS[f"{family}-realistic"] = make(f"{family}-realistic", detection=_realistic_detection(),
                                               appearance=_REALISTIC_APPEARANCE[family], matcher=_REALISTIC_MATCHER)
-        # Training streams: plane sets only (no masks are needed for the pose head), so the coarse
-        # screening render is the final one and eight consecutive pairs share a room.
-        PRESETS[f"{family}-train"] = make(f"{family}-train", pairs_per_room=8, resolution=_SCREEN_SIZE)
+        # Training streams: plane sets only (no masks are needed for the pose head) at a coarse
+        # resolution, screened coarser still, with eight consecutive pairs sharing a room.
+        PRESETS[f"{family}-train"] = make(f"{family}-train", **_TRAIN)
         PRESETS[f"{family}-realistic-train"] = dataclasses.replace(
-            PRESETS[f"{family}-realistic"], name=f"{family}-realistic-train", pairs_per_room=8, resolution=_SCREEN_SIZE)
-
+            PRESETS[f"{family}-realistic"], name=f"{family}-realistic-train", **_TRAIN)
 
 _register_presets()
 
@@ -204,19 +212,15 @@ def _rng(seed: int, domain: int, index: int, stream: int) -> np.random.Generator
 
 
 class _RoomCache:
-    """The last room and its renderer (consecutive pairs of a room reuse them)."""
+    """The last room: its scene, renderer and accepted camera pairs (consecutive pairs reuse them)."""
 
     def __init__(self):
         self.key = None
         self.value = None
 
-    def get(self, preset: SyntheticPreset, seed: int, room: int, attempt: int):
-        key = (id(preset.room), seed, room, attempt)
-        if key != self.key:
-            from .render import SceneRenderer
-
-            scene = generate_scene(_rng(seed, _ROOM, room, attempt + 1), preset.room)
-            self.key, self.value = key, (scene, SceneRenderer(scene))
+    def get(self, preset: SyntheticPreset, seed: int, room: int):
+        if self.key is None or self.key[0] is not preset or self.key[1:] != (seed, room):
+            self.key, self.value = (preset, seed, room), _room_pairs(preset, seed, room)
         return self.value
 
 
@@ -227,57 +231,75 @@ def _render_pairs(renderer, w1: Pose, w2: Pose, size):
     return ids[:m], depth[:m], ids[m:], depth[m:]
 
 
-def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCache):
-    """(scene, renderer, ground truth) of pair ``index``: the first accepted camera pair.
+def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
+    """(scene, renderer, ground truths) of room ``room``: its ``pairs_per_room`` accepted camera pairs.
 
-    Each attempt draws one relative pose and tries it at ``placements`` random camera-1 placements,
-    so that a large but plausible motion is rejected only when no placement in the room fits it.
-    Candidates are screened on a coarse render (``_SCREEN_SIZE``); a candidate that passes is rendered
-    at the preset's resolution and checked again there, so the stored pair meets every criterion.
+    Relative poses are drawn in blocks; each is tried at ``placements`` random camera-1 placements, so
+    that a large but plausible motion is rejected only when no placement in the room fits it. All
+    candidates of a block are rendered together at ``screen_resolution`` and screened together (shared
+    planes, overlap window, the low-overlap selection); each relative pose keeps its first candidate
+    that passes, rendered at the preset's resolution and checked again there, so every stored pair
+    meets every criterion. When ``max_attempts`` relative poses per pair give too few pairs, the room
+    is redrawn. The random draws of a block do not depend on the screening's results.
     """
-    K_low = scale_intrinsics(MP3D_K, preset.resolution)
-    K_screen = scale_intrinsics(MP3D_K, _SCREEN_SIZE)
-    room = index // preset.pairs_per_room
-    rng = _rng(seed, _PAIR, index, _CAMERAS)
+    from .render import SceneRenderer
+
+    K_fine = scale_intrinsics(MP3D_K, preset.resolution)
+    K_screen = scale_intrinsics(MP3D_K, preset.screen_resolution)
     lo, hi = preset.overlap_range
-
-    def passes(gt) -> bool:
-        return lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches
-
+    P, margin, need = preset.placements, preset.camera_margin_m, preset.pairs_per_room
     for redraw in range(1000):
-        scene, renderer = cache.get(preset, seed, room, redraw)
-        for _ in range(preset.max_attempts):
-            rel, _, _ = sample_relative_pose(rng, preset.cameras)
-            w1 = sample_first_cameras(rng, scene, preset.cameras, preset.placements, margin=preset.camera_margin_m)
-            if len(w1) == 0:
+        scene = generate_scene(_rng(seed, _ROOM, room, redraw + 1), preset.room)
+        renderer = SceneRenderer(scene)
+        rng = _rng(seed, _ROOM_CAMERAS, room, redraw + 1)
+        found, budget = [], preset.max_attempts * need
+        while budget > 0 and len(found) < need:
+            A = min(budget, _BLOCK_PER_PAIR * (need - len(found)))
+            budget -= A
+            rel, _, _ = sample_relative_poses(rng, preset.cameras, A)
+            w1, free = first_camera_candidates(rng, scene, preset.cameras, A * P, margin=margin)
+            w2 = w1.compose(Pose._unchecked(np.repeat(rel.R, P, axis=0), np.repeat(rel.t, P, axis=0)).inverse())
+            free &= scene.free_space(w2.t, margin=margin)
+            keep_draw = rng.random(A * P)
+            cand = np.flatnonzero(free)
+            if cand.size == 0:
                 continue
-            w2 = w1.compose(rel.inverse())
-            free = scene.free_space(w2.t, margin=preset.camera_margin_m)
-            w1, w2 = Pose._unchecked(w1.R[free], w1.t[free]), Pose._unchecked(w2.R[free], w2.t[free])
-            for k0 in range(0, len(w1), _RENDER_BATCH):
-                chunk = slice(k0, k0 + _RENDER_BATCH)
-                a, b = Pose._unchecked(w1.R[chunk], w1.t[chunk]), Pose._unchecked(w2.R[chunk], w2.t[chunk])
-                coarse = _render_pairs(renderer, a, b, _SCREEN_SIZE)
-                ids1, depth1, ids2, depth2 = coarse
-                for k in range(len(a)):
-                    if shared_planes(ids1[k], ids2[k], preset.min_area_fraction) < preset.min_matches:
-                        continue
-                    ak, bk = Pose._unchecked(a.R[k], a.t[k]), Pose._unchecked(b.R[k], b.t[k])
-                    overlap = image_overlap(depth1[k], depth2[k], bk.inverse().compose(ak), K_screen)
-                    if not lo <= overlap <= hi:
-                        continue
-                    if preset.overlap_decay is not None and rng.random() >= np.exp(-overlap / preset.overlap_decay):
-                        continue
-                    if preset.resolution == _SCREEN_SIZE:   # the screening render is the final one
-                        fine = tuple(x[k:k + 1] for x in coarse)
-                    else:
-                        fine = _render_pairs(renderer, Pose._unchecked(a.R[k:k + 1], a.t[k:k + 1]),
-                                             Pose._unchecked(b.R[k:k + 1], b.t[k:k + 1]), preset.resolution)
-                    gt = pair_ground_truth(scene, ak, bk, *(x[0] for x in fine), K_low,
-                                           min_area_fraction=preset.min_area_fraction)
-                    if passes(gt):
-                        return scene, renderer, gt
-    raise RuntimeError(f"pair {index}: no acceptable camera pair in 1000 rooms; the preset's knobs exclude every pair")
+            w1, w2 = Pose._unchecked(w1.R[cand], w1.t[cand]), Pose._unchecked(w2.R[cand], w2.t[cand])
+            screen = _render_pairs(renderer, w1, w2, preset.screen_resolution)
+            ids1, depth1, ids2, depth2 = screen
+            ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches
+            overlap = np.zeros(cand.size)
+            sel = np.flatnonzero(ok)
+            overlap[sel] = image_overlap(depth1[sel], depth2[sel], w2[sel].inverse().compose(w1[sel]), K_screen)
+            ok &= (lo <= overlap) & (overlap <= hi)
+            if preset.overlap_decay is not None:
+                ok &= keep_draw[cand] < np.exp(-overlap / preset.overlap_decay)
+            taken = np.zeros(A, dtype=bool)
+            for k in np.flatnonzero(ok):
+                attempt = cand[k] // P
+                if taken[attempt]:
+                    continue
+                ak, bk = w1[k], w2[k]
+                if preset.resolution == preset.screen_resolution:   # the screening render is the final one
+                    fine = tuple(x[k] for x in screen)
+                else:
+                    fine = tuple(x[0] for x in _render_pairs(renderer, w1[k:k + 1], w2[k:k + 1], preset.resolution))
+                gt = pair_ground_truth(scene, ak, bk, *fine, K_fine, min_area_fraction=preset.min_area_fraction)
+                if lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches:
+                    taken[attempt] = True
+                    found.append(gt)
+                    if len(found) == need:
+                        break
+        if len(found) == need:
+            return scene, renderer, found
+    raise RuntimeError(f"room {room}: no {need} acceptable camera pairs in 1000 rooms; the preset's knobs "
+                       "exclude every pair")
+
+
+def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCache):
+    """(scene, renderer, ground truth) of pair ``index``: pair ``index % pairs_per_room`` of its room."""
+    scene, renderer, pairs = cache.get(preset, seed, index // preset.pairs_per_room)
+    return scene, renderer, pairs[index % preset.pairs_per_room]
 
 
 def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _RoomCache | None = None) -> PairItem:

@@ -44,38 +44,61 @@ def visible_planes(plane_id: np.ndarray, min_area_fraction: float) -> tuple[np.n
     return ids, frac[ids]
 
 
-def shared_planes(plane_id1, plane_id2, min_area_fraction: float) -> int:
-    """Number of plane ids visible (``visible_planes``) in both label images."""
-    a, _ = visible_planes(plane_id1, min_area_fraction)
-    b, _ = visible_planes(plane_id2, min_area_fraction)
-    return int(np.intersect1d(a, b, assume_unique=True).size)
+def shared_planes(plane_id1, plane_id2, min_area_fraction: float):
+    """Number of plane ids visible (``visible_planes``) in both label images: an int for (H, W) images,
+    (...,) ints for stacks (..., H, W) of image pairs."""
+    a, b = np.asarray(plane_id1), np.asarray(plane_id2)
+    lead = a.shape[:-2]
+    n = int(np.prod(lead, dtype=np.int64))
+    if n == 0:
+        return np.zeros(lead, dtype=np.int64)
+    slots = int(max(a.max(), b.max())) + 2     # id + 1, with 0 for no plane
+
+    def visible(x):
+        flat = x.reshape(n, -1) + (np.arange(n) * slots + 1)[:, None]
+        counts = np.bincount(flat.ravel(), minlength=n * slots).reshape(n, slots)[:, 1:]
+        return counts / flat.shape[1] >= min_area_fraction
+
+    shared = np.count_nonzero(visible(a) & visible(b), axis=1)
+    return int(shared[0]) if lead == () else shared.reshape(lead)
 
 
-def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0.03, abs_tol: float = 0.02) -> float:
+def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0.03, abs_tol: float = 0.02):
     """Share of image 1's pixels whose surface point is seen in image 2, averaged with the reverse.
 
-    depth1, depth2: (H, W) z-depths (inf where nothing was hit); K: (3, 3) intrinsics of these images.
-    A point is seen when it projects inside image 2 in front of the camera and its depth agrees with
-    image 2's depth there within ``rel_tol``·z + ``abs_tol`` (not occluded).
+    depth1, depth2: (H, W) z-depths (inf where nothing was hit), or stacks (..., H, W) of pairs with
+    ``cam2_from_cam1`` of batch shape (...); K: (3, 3) intrinsics of these images. Returns a float, or
+    (...,) floats. A point is seen when it projects inside image 2 in front of the camera and its depth
+    agrees with image 2's depth there within ``rel_tol``·z + ``abs_tol`` (not occluded).
     """
-    H, W = depth1.shape
+    depth1, depth2 = np.asarray(depth1, dtype=np.float64), np.asarray(depth2, dtype=np.float64)
+    H, W = depth1.shape[-2:]
+    lead = depth1.shape[:-2]
+    n = int(np.prod(lead, dtype=np.int64))
+    if n == 0:
+        return np.zeros(lead)
     rays = _pixel_rays(np.asarray(K, dtype=np.float64).tobytes(), W, H).reshape(-1, 3)
+    R, t = cam2_from_cam1.R.reshape(n, 3, 3), cam2_from_cam1.t.reshape(n, 3)
 
-    def one_way(dA, dB, pose):
-        dA = dA.reshape(-1)
+    def one_way(dA, dB, R, t):
+        dA, dB = dA.reshape(n, -1), dB.reshape(n, -1)
         ok = np.isfinite(dA)
-        Y = (rays[ok] * dA[ok][:, None]) @ pose.R.T + pose.t
-        z = Y[:, 2]
-        front = z > 1e-6
-        Y, z = Y[front], z[front]
-        u = np.rint(K[0, 0] * Y[:, 0] / z + K[0, 2]).astype(np.int64)   # K is upper triangular, no skew
-        v = np.rint(K[1, 1] * Y[:, 1] / z + K[1, 2]).astype(np.int64)
-        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-        zb = dB[v[inside], u[inside]]
-        zf = z[inside]
-        return np.count_nonzero(np.abs(zb - zf) <= rel_tol * zf + abs_tol) / dA.size
+        Y = (rays @ np.swapaxes(R, -1, -2)) * np.where(ok, dA, 0.0)[..., None] + t[:, None, :]
+        z = Y[..., 2]
+        front = ok & (z > 1e-6)
+        z = np.where(front, z, 1.0)
+        u = np.rint(K[0, 0] * Y[..., 0] / z + K[0, 2])   # K is upper triangular, no skew
+        v = np.rint(K[1, 1] * Y[..., 1] / z + K[1, 2])
+        inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        pixel = np.where(inside, v * W + u, 0.0).astype(np.int64)
+        zb = np.take_along_axis(dB, pixel, axis=1)
+        seen = inside & (np.abs(zb - z) <= rel_tol * z + abs_tol)
+        return np.count_nonzero(seen, axis=1) / dA.shape[1]
 
-    return 0.5 * (one_way(depth1, depth2, cam2_from_cam1) + one_way(depth2, depth1, cam2_from_cam1.inverse()))
+    Rt = np.swapaxes(R, -1, -2)
+    back = -np.einsum("nij,nj->ni", Rt, t)
+    overlap = 0.5 * (one_way(depth1, depth2, R, t) + one_way(depth2, depth1, Rt, back))
+    return float(overlap[0]) if lead == () else overlap.reshape(lead)
 
 
 @dataclass(frozen=True, eq=False)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from planegeom.camera_pairs import CAMERA_PRESETS, CameraPairConfig, inertia_jitter, sample_relative_pose, upright_camera
+from planegeom.camera_pairs import (CAMERA_PRESETS, CameraPairConfig, first_camera_candidates, inertia_jitter,
+                                    sample_first_cameras, sample_relative_pose, sample_relative_poses, upright_camera)
 from planegeom.templates import load_templates
 
 
@@ -57,6 +58,29 @@ def test_same_seed_same_pose():
     a = sample_relative_pose(np.random.default_rng(5), CAMERA_PRESETS["scannet"])[0]
     b = sample_relative_pose(np.random.default_rng(5), CAMERA_PRESETS["scannet"])[0]
     assert a.R.tobytes() == b.R.tobytes() and a.t.tobytes() == b.t.tobytes()
+
+
+def test_batched_relative_poses_are_upright_and_follow_the_templates():
+    rel, ri, ti = sample_relative_poses(np.random.default_rng(3), CAMERA_PRESETS["mp3d"], 500)
+    assert rel.shape == (500,) and ri.shape == ti.shape == (500,)
+    w1 = upright_camera([0.0, 0.0, 1.5], 25.0, -11.0)
+    w2 = w1.compose(rel.inverse())
+    assert np.abs(w2.R[:, 2, 0]).max() < 1e-12 and np.abs(w2.t[:, 2] - 1.5).max() < 1e-9
+    np.testing.assert_allclose(np.einsum("nji,njk->nik", rel.R, rel.R), np.broadcast_to(np.eye(3), (500, 3, 3)),
+                               atol=1e-12)
+    again, _, _ = sample_relative_poses(np.random.default_rng(3), CAMERA_PRESETS["mp3d"], 500)
+    assert again.R.tobytes() == rel.R.tobytes() and again.t.tobytes() == rel.t.tobytes()
+
+
+def test_first_camera_candidates_flag_the_free_space():
+    from planegeom.scenes import RoomConfig, generate_scene
+
+    scene = generate_scene(np.random.default_rng(0), RoomConfig())
+    w, free = first_camera_candidates(np.random.default_rng(1), scene, CAMERA_PRESETS["mp3d"], 64, margin=0.5)
+    assert w.shape == free.shape == (64,) and 0 < free.sum() < 64
+    assert np.array_equal(free, scene.free_space(w.t, margin=0.5))
+    kept = sample_first_cameras(np.random.default_rng(1), scene, CAMERA_PRESETS["mp3d"], 64, margin=0.5)
+    assert kept.t.tobytes() == w.t[free].tobytes()
 
 
 @pytest.mark.parametrize("kwargs, name", [

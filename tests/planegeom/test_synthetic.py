@@ -26,23 +26,28 @@ def like_items():
 
 
 def test_depth_of_every_pixel_lies_on_its_plane():
+    # Pixels that see nothing (through a door onto nothing) have no depth; across the first four pairs
+    # at least 80 % of all pixels are hits, and every hit satisfies n . X = d of its plane.
     preset = get_preset("mp3d-like")
-    item = generate_pair(preset, 0, 2)
-    from planegeom.synthetic import _RoomCache, _find_cameras
-
-    scene, renderer, gt = _find_cameras(preset, 0, 2, _RoomCache())
     from planegeom import Pose
+    from planegeom.synthetic import _RoomCache, _find_cameras
 
     size = preset.resolution
     rays = pixel_rays(scale_intrinsics(MP3D_K, size), size)
-    for w in (gt.world_from_cam1, gt.world_from_cam2):
-        ids, depth = renderer.render(w, MP3D_K, size=size)
-        n, d = scene.planes_in_camera(w)
-        hit = ids >= 0
-        X = rays[hit] * depth[hit][:, None]
-        residual = np.einsum("ij,ij->i", X, n[ids[hit]]) - d[ids[hit]]
-        assert hit.mean() > 0.9 and np.abs(residual).max() < 1e-6
-    assert isinstance(item.gt.pose, Pose)
+    hits = pixels = 0
+    for index in range(4):
+        scene, renderer, gt = _find_cameras(preset, 0, index, _RoomCache())
+        for w in (gt.world_from_cam1, gt.world_from_cam2):
+            ids, depth = renderer.render(w, MP3D_K, size=size)
+            n, d = scene.planes_in_camera(w)
+            hit = ids >= 0
+            assert np.all(np.isinf(depth[~hit]))
+            X = rays[hit] * depth[hit][:, None]
+            residual = np.einsum("ij,ij->i", X, n[ids[hit]]) - d[ids[hit]]
+            assert np.abs(residual).max() < 1e-6
+            hits, pixels = hits + hit.sum(), pixels + hit.size
+    assert hits > 0.8 * pixels
+    assert isinstance(generate_pair(preset, 0, 2).gt.pose, Pose)
 
 
 @pytest.mark.parametrize("fixture", ["like_items", "realistic_items"])
@@ -143,6 +148,7 @@ def test_presets_are_named_and_listed():
     ({"resolution": (100, 100)}, "resolution"), ({"min_area_fraction": 0.0}, "min_area_fraction"),
     ({"overlap_range": (0.5, 0.2)}, "overlap_range"), ({"matcher": "magic"}, "matcher"),
     ({"placements": 0}, "placements"), ({"overlap_decay": -1.0}, "overlap_decay"),
+    ({"screen_resolution": (30, 30)}, "screen_resolution"), ({"screen_resolution": (320, 240)}, "screen_resolution"),
 ])
 def test_bad_preset_knobs(change, match):
     with pytest.raises(ValueError, match=match):

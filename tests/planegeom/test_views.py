@@ -69,3 +69,25 @@ def test_visible_planes_threshold():
     assert ids.tolist() == [3] and frac.tolist() == [0.5]
     ids, _ = visible_planes(pid, 0.01)
     assert ids.tolist() == [3, 7]
+
+
+def test_batched_overlap_and_shared_planes_equal_the_loop():
+    from planegeom.views import shared_planes
+
+    pairs = [box_room_pair(k, size=(64, 48)) for k in range(3)]
+    K = scale_intrinsics(MP3D_K, (64, 48))
+    depth1, depth2 = np.stack([p.depth1 for p in pairs]), np.stack([p.depth2 for p in pairs])
+    ids1, ids2 = np.stack([p.plane_id1 for p in pairs]), np.stack([p.plane_id2 for p in pairs])
+    gts = Pose(np.stack([p.gt.R for p in pairs]), np.stack([p.gt.t for p in pairs]))
+    batch = image_overlap(depth1, depth2, gts, K)
+    loop = [image_overlap(p.depth1, p.depth2, p.gt, K) for p in pairs]
+    assert batch.shape == (3,) and isinstance(loop[0], float)
+    np.testing.assert_allclose(batch, loop, rtol=0, atol=1e-12)
+    counts = shared_planes(ids1, ids2, 0.01)
+    assert counts.tolist() == [shared_planes(p.plane_id1, p.plane_id2, 0.01) for p in pairs]
+    for p in pairs:   # against visible_planes, the definition
+        a, _ = visible_planes(p.plane_id1, 0.01)
+        b, _ = visible_planes(p.plane_id2, 0.01)
+        assert shared_planes(p.plane_id1, p.plane_id2, 0.01) == len(np.intersect1d(a, b))
+    assert image_overlap(depth1[:0], depth2[:0], gts[:0], K).shape == (0,)
+    assert shared_planes(ids1[:0], ids2[:0], 0.01).shape == (0,)
