@@ -20,6 +20,8 @@ Reference: DESIGN.md, "Synthetic sparse-view data"; research/ecosystem.md (ray c
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from . import _checks
@@ -95,6 +97,9 @@ class SceneRenderer:
             raise ValueError(f"scene: expected a Scene, got {type(scene).__name__}")
         o3d = _open3d()
         self.scene = scene
+        # Open3D's automatic thread count ignores CPU affinity: a process pinned to one core would run
+        # several ray-casting threads on it (about 25 % slower), so cast with as many as it may use.
+        self._threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
         self._o3d = o3d
         self._caster = o3d.t.geometry.RaycastingScene()
         self._caster.add_triangles(o3d.core.Tensor(np.ascontiguousarray(scene.vertices, dtype=np.float32)),
@@ -112,7 +117,7 @@ class SceneRenderer:
     def _embree(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """First hits of float32 rays (R, 6): plane ids (R,) int64 (-1 for none) and Embree's ray
         parameters (R,) float32 (inf for none)."""
-        out = self._caster.cast_rays(self._o3d.core.Tensor(rays))
+        out = self._caster.cast_rays(self._o3d.core.Tensor(rays), nthreads=self._threads)
         prim = out["primitive_ids"].numpy()
         return self._plane_of_primitive[np.minimum(prim, len(self._plane_of_primitive) - 1)], out["t_hit"].numpy()
 

@@ -52,6 +52,6 @@ def test_tune_reports_the_best_grid_setting():
 def test_synthbench_reports_rates():
     from bench.synthetic_throughput import format_synthetic_report, run_synthetic_throughput
 
-    report = run_synthetic_throughput(test_pairs=2, train_pairs=4, workers=1)
-    assert report["test set, one core (pairs/s)"] > 0 and report["training stream, one core (pairs/s)"] > 0
-    assert "target" in format_synthetic_report(report)
+    report = run_synthetic_throughput(test_pairs=2, train_presets=("mp3d-train",), train_pairs=4, workers=1)
+    assert report["test set, one core (pairs/s)"] > 0 and report["mp3d-train stream, one core (pairs/s)"] > 0
+    assert "target >= 500.0" in format_synthetic_report(report).splitlines()[-1]
