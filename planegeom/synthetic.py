@@ -192,6 +192,7 @@ def _register_presets() -> None:
         PRESETS[f"{family}-realistic-train"] = dataclasses.replace(
             PRESETS[f"{family}-realistic"], name=f"{family}-realistic-train", **_TRAIN)
 
+
 _register_presets()
 
 
@@ -240,7 +241,7 @@ def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
     planes, overlap window, the low-overlap selection); each relative pose keeps its first candidate
     that passes, rendered at the preset's resolution and checked again there, so every stored pair
     meets every criterion. When ``max_attempts`` relative poses per pair give too few pairs, the room
-    is redrawn. The random draws of a block do not depend on the screening's results.
+    is redrawn (and its pairs drawn anew).
     """
     from .render import SceneRenderer
 
@@ -264,7 +265,7 @@ def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
             cand = np.flatnonzero(free)
             if cand.size == 0:
                 continue
-            w1, w2 = Pose._unchecked(w1.R[cand], w1.t[cand]), Pose._unchecked(w2.R[cand], w2.t[cand])
+            w1, w2 = w1[cand], w2[cand]
             screen = _render_pairs(renderer, w1, w2, preset.screen_resolution)
             ids1, depth1, ids2, depth2 = screen
             ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches
