@@ -36,8 +36,9 @@ def naive_distances(n1, d1, n2, d2, R, t, max_offset=5.0, eps=0.0):
     return angle, offset
 
 
-def reference_sinkhorn(S, alpha, iters):
-    """The official log_optimal_transport (no masks), written with scipy's logsumexp."""
+def reference_sinkhorn(S, alpha, iters, lse=logsumexp):
+    """The official log_optimal_transport (no masks), written with scipy's logsumexp (or ``lse``), for
+    exactly ``iters`` iterations."""
     K1, K2 = S.shape
     Z = np.full((K1 + 1, K2 + 1), float(alpha))
     Z[:K1, :K2] = S
@@ -46,8 +47,8 @@ def reference_sinkhorn(S, alpha, iters):
     log_nu = np.append(np.full(K2, norm), np.log(K1) + norm)
     u, v = np.zeros(K1 + 1), np.zeros(K2 + 1)
     for _ in range(iters):
-        u = log_mu - logsumexp(Z + v[None, :], axis=1)
-        v = log_nu - logsumexp(Z + u[:, None], axis=0)
+        u = log_mu - lse(Z + v[None, :], axis=1)
+        v = log_nu - lse(Z + u[:, None], axis=0)
     return Z + u[:, None] + v[None, :] - norm
 
 
@@ -163,24 +164,10 @@ def test_sinkhorn_matches_reference(seed):
     np.testing.assert_allclose(sinkhorn(S, alpha, 7), reference_sinkhorn(S, alpha, 7), atol=1e-11)
 
 
-def _fixed_count_sinkhorn(S, alpha, iters):
-    """``sinkhorn``'s own steps without its early stop: exactly ``iters`` iterations."""
-    K1, K2 = S.shape
-    Z = np.full((K1 + 1, K2 + 1), float(alpha))
-    Z[:K1, :K2] = S
-    norm = -np.log(K1 + K2)
-    log_mu = np.append(np.full(K1, norm), np.log(K2) + norm)
-    log_nu = np.append(np.full(K2, norm), np.log(K1) + norm)
-
-    def lse(x, axis):
-        m = np.max(x, axis=axis, keepdims=True)
-        return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
-
-    u, v = np.zeros(K1 + 1), np.zeros(K2 + 1)
-    for _ in range(iters):
-        u = log_mu - lse(Z + v[None, :], -1)
-        v = log_nu - lse(Z + u[:, None], -2)
-    return Z + u[:, None] + v[None, :] - norm
+def _lse_like_sinkhorn(x, axis):
+    """The log-sum-exp steps of ``sinkhorn`` on inputs without padding (to compare bytes)."""
+    m = np.max(x, axis=axis, keepdims=True)
+    return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
 
 
 @settings(max_examples=20)
@@ -191,7 +178,8 @@ def test_sinkhorn_early_stop_gives_the_same_bytes(seed):
     K1, K2 = int(rng.integers(1, 16)), int(rng.integers(1, 16))
     S, alpha = 4.0 * rng.standard_normal((K1, K2)) - 3.0, rng.uniform(-3.0, 1.0)
     for iters in (3, 200):
-        assert sinkhorn(S, alpha, iters).tobytes() == _fixed_count_sinkhorn(S, alpha, iters).tobytes()
+        fixed_count = reference_sinkhorn(S, alpha, iters, lse=_lse_like_sinkhorn)
+        assert sinkhorn(S, alpha, iters).tobytes() == fixed_count.tobytes()
 
 
 @settings(max_examples=20)
