@@ -60,6 +60,7 @@ __all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pai
 _PAIR, _ROOM, _ROOM_CAMERAS = 1, 2, 3
 _DETECT1, _DETECT2, _APPEARANCE, _INITIAL, _CLASSIFIER, _MATCHING = range(2, 8)
 _BLOCK_PER_PAIR = 2  # relative poses screened together per pair still missing from a room
+_MAX_BLOCK = 32  # at most this many (bounds the memory of one block's renders)
 
 
 @dataclass(frozen=True)
@@ -255,7 +256,7 @@ def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
         rng = _rng(seed, _ROOM_CAMERAS, room, redraw + 1)
         found, budget = [], preset.max_attempts * need
         while budget > 0 and len(found) < need:
-            A = min(budget, _BLOCK_PER_PAIR * (need - len(found)))
+            A = min(budget, _BLOCK_PER_PAIR * (need - len(found)), _MAX_BLOCK)
             budget -= A
             rel, _, _ = sample_relative_poses(rng, preset.cameras, A)
             w1, free = first_camera_candidates(rng, scene, preset.cameras, A * P, margin=margin)
