@@ -83,8 +83,12 @@ def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
 
 def _logsumexp_finite(x: np.ndarray, axis: int) -> np.ndarray:
     """``_logsumexp`` of arrays whose maxima along ``axis`` are all finite (the same bytes, fewer steps)."""
-    m = np.max(x, axis=axis, keepdims=True)
-    return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
+    m = x.max(axis=axis, keepdims=True)
+    e = np.exp(x - m)
+    s = e.sum(axis=axis, keepdims=True)
+    np.log(s, out=s)
+    s += m
+    return s.squeeze(axis)
 
 
 def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=None) -> np.ndarray:
@@ -144,7 +148,7 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
                 v_next = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
             # u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping
             # there gives the same bytes as running all ``iters``.
-            if np.array_equal(v_next, v):
+            if (v_next == v).all():
                 break
             v = v_next
     return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]

@@ -128,7 +128,8 @@ class RegressionInit:
         direction = _random_directions(rng, shape)
         E = Rotation.from_rotvec((axis * np.radians(angle)[..., None]).reshape(-1, 3)).as_matrix()
         R0 = E.reshape(shape + (3, 3)) @ gt.R
-        return InitialPose(Pose(R0, gt.t + dist[..., None] * direction))
+        # E and gt.R are rotations, so is their product: no second check (it is on the generator's hot path).
+        return InitialPose(Pose._unchecked(R0, gt.t + dist[..., None] * direction))
 
 
 @cache
@@ -209,7 +210,7 @@ class TemplateInit:
             probs.append(p)
             top.append(k)
         R_table, t_table = _template_tables(self.template_set)
-        return InitialPose(Pose(R_table[top[0]], t_table[top[1]]), tuple(probs), tuple(top))
+        return InitialPose(Pose._unchecked(R_table[top[0]], t_table[top[1]]), tuple(probs), tuple(top))  # template poses
 
     def _classify(self, gt_class: np.ndarray, accuracy: float, cdf: np.ndarray, rng):
         shape, K = gt_class.shape, cdf.shape[0]
