@@ -74,19 +74,15 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
     return -lam_n * angle - lam_d * offset
 
 
-def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
-    m = np.max(x, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
-
-
-def _logsumexp_finite(x: np.ndarray, axis: int) -> np.ndarray:
-    """``_logsumexp`` of arrays whose maxima along ``axis`` are all finite (the same bytes, fewer steps)."""
+def _logsumexp(x: np.ndarray, axis: int, *, finite_max: bool = False) -> np.ndarray:
+    """log(sum(exp(x))) along ``axis``; rows that are all -inf give -inf. ``finite_max``: the caller
+    guarantees every maximum along ``axis`` is finite, which skips the guard (the same bytes)."""
     m = x.max(axis=axis, keepdims=True)
-    e = np.exp(x - m)
-    s = e.sum(axis=axis, keepdims=True)
-    np.log(s, out=s)
+    if not finite_max:
+        m = np.where(np.isfinite(m), m, 0.0)
+    s = np.exp(x - m).sum(axis=axis, keepdims=True)
+    with np.errstate(divide="ignore"):
+        np.log(s, out=s)
     s += m
     return s.squeeze(axis)
 
@@ -141,8 +137,8 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
     with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
         for _ in range(iters):
             if dense:
-                u = log_mu - _logsumexp_finite(Z + v[..., None, :], axis=-1)
-                v_next = log_nu - _logsumexp_finite(Z + u[..., :, None], axis=-2)
+                u = log_mu - _logsumexp(Z + v[..., None, :], axis=-1, finite_max=True)
+                v_next = log_nu - _logsumexp(Z + u[..., :, None], axis=-2, finite_max=True)
             else:
                 u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
                 v_next = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)

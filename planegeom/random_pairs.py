@@ -45,8 +45,7 @@ class RandomPairsConfig:
     min_offset_m: float = 0.05
 
     def __post_init__(self):
-        if isinstance(self.num_planes, bool) or not isinstance(self.num_planes, (int, np.integer)) or self.num_planes < 0:
-            raise ValueError(f"num_planes: expected a non-negative integer, got {self.num_planes!r}")
+        _checks.integer(self.num_planes, "num_planes", minimum=0)
         for name in ("max_rotation_deg", "translation_std_m", "normal_noise_deg", "offset_noise_m",
                      "init_rot_noise_deg", "init_trans_noise_m"):
             _checks.finite_scalar(getattr(self, name), name, nonneg=True)

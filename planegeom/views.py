@@ -35,11 +35,19 @@ def _pixel_rays(K_bytes: bytes, W: int, H: int) -> np.ndarray:
     return rays
 
 
+def _area_fractions(plane_id: np.ndarray, slots: int) -> np.ndarray:
+    """(n, slots - 1) share of each image covered by plane ids 0 .. slots - 2, for label images
+    (n, H * W) with -1 for no plane."""
+    n = plane_id.shape[0]
+    flat = plane_id + (np.arange(n) * slots + 1)[:, None]
+    counts = np.bincount(flat.ravel(), minlength=n * slots).reshape(n, slots)[:, 1:]
+    return counts / plane_id.shape[1]
+
+
 def visible_planes(plane_id: np.ndarray, min_area_fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """(ids, area fractions) of the plane ids covering at least ``min_area_fraction`` of the image,
     ids ascending; plane_id (H, W) int with -1 for no plane."""
-    counts = np.bincount(plane_id.reshape(-1) + 1)[1:]
-    frac = counts / plane_id.size
+    frac = _area_fractions(plane_id.reshape(1, -1), int(plane_id.max()) + 2)[0]
     ids = np.flatnonzero(frac >= min_area_fraction)
     return ids, frac[ids]
 
@@ -53,13 +61,8 @@ def shared_planes(plane_id1, plane_id2, min_area_fraction: float):
     if n == 0:
         return np.zeros(lead, dtype=np.int64)
     slots = int(max(a.max(), b.max())) + 2     # id + 1, with 0 for no plane
-
-    def visible(x):
-        flat = x.reshape(n, -1) + (np.arange(n) * slots + 1)[:, None]
-        counts = np.bincount(flat.ravel(), minlength=n * slots).reshape(n, slots)[:, 1:]
-        return counts / flat.shape[1] >= min_area_fraction
-
-    shared = np.count_nonzero(visible(a) & visible(b), axis=1)
+    visible = [_area_fractions(x.reshape(n, -1), slots) >= min_area_fraction for x in (a, b)]
+    shared = np.count_nonzero(visible[0] & visible[1], axis=1)
     return int(shared[0]) if lead == () else shared.reshape(lead)
 
 

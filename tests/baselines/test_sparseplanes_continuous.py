@@ -133,16 +133,21 @@ def test_cost_equals_the_habitat_axes_transcription(seed):
         np.testing.assert_allclose(Fm @ vec6d_to_rotation(x[:6]) @ Fm, vec6d_to_rotation(_to_habitat(x)[:6]), atol=1e-15)
 
 
+def _perturbed_problem(rng):
+    """(R0, t0, n1, d1, n2, d2, keypoints, x0): three exact planes with keypoints, and a perturbed start."""
+    R, t, n1, d1, n2, d2 = _visible_scene(rng, 3)
+    kp = _exact_keypoints(rng, R, t, n1, d1)
+    R0, t0 = _perturb(rng, R, t)
+    return R0, t0, n1, d1, n2, d2, kp, _x(R0, t0, d1, d2)
+
+
 def test_solver_path_is_the_same_in_both_frames():
     # The same cost fed Habitat-axes data (normals and rays flipped with F, R0 -> F R0 F) and solved in
     # the original's variables follows the OpenCV path exactly: the frame change is a sign change of
     # variables that scipy's trust-region and finite-difference steps follow bit for bit.
     rng = rng_of(1)
-    R, t, n1, d1, n2, d2 = _visible_scene(rng, 3)
-    kp = _exact_keypoints(rng, R, t, n1, d1)
-    R0, t0 = _perturb(rng, R, t)
+    R0, t0, n1, d1, n2, d2, kp, x0 = _perturbed_problem(rng)
     Fm = np.diag(_F)
-    x0 = _x(R0, t0, d1, d2)
     assert np.all(x0 != 0)  # at 0 scipy steps towards +1 in both frames, which would not mirror
     flip = _to_habitat(np.ones_like(x0))
     f_h = ContinuousObjective(Fm @ R0 @ Fm, n1 * _F, n2 * _F, kp, MP3D_K @ Fm)  # rays F K^-1 u
@@ -159,11 +164,8 @@ def test_solver_path_matches_the_transcription_without_the_rotation_prior():
     # arccos turns last-bit differences into 1e-8 changes that the finite differences amplify, so no two
     # implementations (the original included) share a path there.
     rng = rng_of(11)
-    R, t, n1, d1, n2, d2 = _visible_scene(rng, 3)
-    kp = _exact_keypoints(rng, R, t, n1, d1)
-    R0, t0 = _perturb(rng, R, t)
+    R0, t0, n1, d1, n2, d2, kp, x0 = _perturbed_problem(rng)
     Fm = np.diag(_F)
-    x0 = _x(R0, t0, d1, d2)
     opts = ContinuousOptions(rot_prior_weight=0.0, max_nfev=100)
     ref = least_squares(lambda xh: [_habitat_cost(xh, n1, n2, kp, MP3D_K, Fm @ R0 @ Fm, lam=0.0)], _to_habitat(x0),
                         max_nfev=100)
