@@ -58,6 +58,18 @@ class PlaneSet:
                 raise ValueError(f"embeddings: expected shape {n.shape[:-1]} + (D,), got {e.shape}")
             object.__setattr__(self, "embeddings", _frozen(e))
 
+    @classmethod
+    def _trusted(cls, normals: np.ndarray, offsets: np.ndarray, masks: np.ndarray | None = None,
+                 embeddings: np.ndarray | None = None) -> "PlaneSet":
+        """A PlaneSet of float64 arrays the library computed and owns (unit normals, positive offsets,
+        matching shapes), made read-only in place: no checks, no copies (the synthetic pair loop)."""
+        obj = object.__new__(cls)
+        for name, a in (("normals", normals), ("offsets", offsets), ("masks", masks), ("embeddings", embeddings)):
+            if a is not None:
+                a.flags.writeable = False
+            object.__setattr__(obj, name, a)
+        return obj
+
     def __len__(self) -> int:
         """Number of planes M."""
         return self.normals.shape[-2]

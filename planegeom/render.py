@@ -195,14 +195,15 @@ class SceneRenderer:
         y = (pixels[..., 1] - cy) / fy
         cam = np.stack([(pixels[..., 0] - cx - skew * y) / fx, y, np.ones_like(y)], axis=-1)  # K^-1 [u, v, 1]
         cam = cam.reshape(-1, N, 3)
-        cam32, Rt32 = cam.astype(np.float32), np.swapaxes(R, -1, -2).astype(np.float32)
+        cam32, Rt32, C32 = cam.astype(np.float32), np.swapaxes(R, -1, -2).astype(np.float32), C.astype(np.float32)
         pid = np.empty((B, N), dtype=np.int64)
         t_hit = np.empty((B, N), dtype=np.float32)
         chunk = max(1, _MAX_RAYS_PER_CAST // N)
         for lo in range(0, B, chunk):
             hi = min(B, lo + chunk)
             rays = np.empty((hi - lo, N, 6), dtype=np.float32)
-            rays[..., :3] = C[lo:hi, None, :]
+            for i in range(3):  # one column at a time: a broadcast into the strided (..., :3) block is slow
+                rays[..., i] = C32[lo:hi, i, None]
             np.matmul(cam32[0] if len(cam) == 1 else cam32[lo:hi], Rt32[lo:hi], out=rays[..., 3:])
             ids, th = self._embree(rays.reshape(-1, 6))
             pid[lo:hi], t_hit[lo:hi] = ids.reshape(hi - lo, N), th.reshape(hi - lo, N)

@@ -290,12 +290,17 @@ class Scene:
         every furniture box (Euclidean distance to the solid box). Corridors are not free space."""
         X = _checks.as_float(points, "points", trailing=(3,))
         m = _checks.finite_scalar(margin, "margin", nonneg=True)
-        xy, z = X[..., :2], X[..., 2]
-        free = _inside_polygon(xy, self.footprint) & (_distance_to_boundary(xy, self.footprint) >= m)
-        free &= (z >= m) & (z <= self.ceiling_height - m)
+        flat = X.reshape(-1, 3)
+        # Each test runs only on the points that passed the cheaper ones before it (point by point, so
+        # the result is the same as testing every point).
+        keep = np.flatnonzero((flat[:, 2] >= m) & (flat[:, 2] <= self.ceiling_height - m))
+        keep = keep[_inside_polygon(flat[keep, :2], self.footprint)]
+        keep = keep[_distance_to_boundary(flat[keep, :2], self.footprint) >= m]
         if len(self.furniture_heights):
-            free &= np.all(_box_signed_distance(X, self.furniture_boxes, self.furniture_heights) >= m, axis=-1)
-        return free
+            keep = keep[np.all(_box_signed_distance(flat[keep], self.furniture_boxes, self.furniture_heights) >= m, axis=-1)]
+        free = np.zeros(len(flat), dtype=bool)
+        free[keep] = True
+        return free.reshape(X.shape[:-1])
 
 
 # Geometry helpers ------------------------------------------------------------------------------------

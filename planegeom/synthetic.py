@@ -237,18 +237,15 @@ def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
     """(scene, renderer, ground truths) of room ``room``: its ``pairs_per_room`` accepted camera pairs.
 
     Relative poses are drawn in blocks; each is tried at ``placements`` random camera-1 placements, so
-    that a large but plausible motion is rejected only when no placement in the room fits it. All
-    candidates of a block are rendered together at ``screen_resolution`` and screened together (shared
-    planes, overlap window, the low-overlap selection); each relative pose keeps its first candidate
-    that passes, rendered at the preset's resolution and checked again there, so every stored pair
-    meets every criterion. When ``max_attempts`` relative poses per pair give too few pairs, the room
-    is redrawn (and its pairs drawn anew).
+    that a large but plausible motion is rejected only when no placement in the room fits it. A
+    candidate is screened at ``screen_resolution`` (shared planes, overlap window, the low-overlap
+    selection); each relative pose keeps its first candidate that passes, rendered at the preset's
+    resolution and checked again there, so every stored pair meets every criterion. The pairs of a
+    block are its first successful relative poses in draw order. When ``max_attempts`` relative poses
+    per pair give too few pairs, the room is redrawn (and its pairs drawn anew).
     """
     from .render import SceneRenderer
 
-    K_fine = scale_intrinsics(MP3D_K, preset.resolution)
-    K_screen = scale_intrinsics(MP3D_K, preset.screen_resolution)
-    lo, hi = preset.overlap_range
     P, margin, need = preset.placements, preset.camera_margin_m, preset.pairs_per_room
     for redraw in range(1000):
         scene = generate_scene(_rng(seed, _ROOM, room, redraw + 1), preset.room)
@@ -264,38 +261,83 @@ def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
             free &= scene.free_space(w2.t, margin=margin)
             keep_draw = rng.random(A * P)
             cand = np.flatnonzero(free)
-            if cand.size == 0:
-                continue
-            w1, w2 = w1[cand], w2[cand]
-            screen = _render_pairs(renderer, w1, w2, preset.screen_resolution)
-            ids1, depth1, ids2, depth2 = screen
-            ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches
-            overlap = np.zeros(cand.size)
-            sel = np.flatnonzero(ok)
-            overlap[sel] = image_overlap(depth1[sel], depth2[sel], w2[sel].inverse().compose(w1[sel]), K_screen)
-            ok &= (lo <= overlap) & (overlap <= hi)
-            if preset.overlap_decay is not None:
-                ok &= keep_draw[cand] < np.exp(-overlap / preset.overlap_decay)
-            taken = np.zeros(A, dtype=bool)
-            for k in np.flatnonzero(ok):
-                attempt = cand[k] // P
-                if taken[attempt]:
-                    continue
-                ak, bk = w1[k], w2[k]
-                if preset.resolution == preset.screen_resolution:   # the screening render is the final one
-                    fine = tuple(x[k] for x in screen)
-                else:
-                    fine = tuple(x[0] for x in _render_pairs(renderer, w1[k:k + 1], w2[k:k + 1], preset.resolution))
-                gt = pair_ground_truth(scene, ak, bk, *fine, K_fine, min_area_fraction=preset.min_area_fraction)
-                if lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches:
-                    taken[attempt] = True
-                    found.append(gt)
-                    if len(found) == need:
-                        break
+            found.extend(_screen_block(preset, scene, renderer, w1[cand], w2[cand], keep_draw[cand], cand // P, A,
+                                       need - len(found)))
         if len(found) == need:
             return scene, renderer, found
     raise RuntimeError(f"room {room}: no {need} acceptable camera pairs in 1000 rooms; the preset's knobs "
                        "exclude every pair")
+
+
+_SCREEN_ROUND = 3  # candidates per relative pose screened in one round of ``_screen_block``
+
+
+def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, keep_draw: np.ndarray,
+                  attempt: np.ndarray, A: int, want: int) -> list:
+    """Ground truths of the first ``want`` relative poses of a block (0 .. A - 1, in draw order) that
+    have a candidate passing every criterion, each with its first such candidate.
+
+    w1, w2: the free-space candidates (C,) in draw order, keep_draw (C,) their selection uniforms,
+    attempt (C,) non-decreasing, their relative pose. Only candidates whose outcome can change the result
+    are rendered: a relative pose is screened while it can still be among the first ``want`` successes,
+    ``_SCREEN_ROUND`` candidates at a time. Every candidate's outcome depends on that candidate alone, so
+    this gives the pairs that screening every candidate would.
+    """
+    K_fine = scale_intrinsics(MP3D_K, preset.resolution)
+    K_screen = scale_intrinsics(MP3D_K, preset.screen_resolution)
+    lo, hi = preset.overlap_range
+    first = np.searchsorted(attempt, np.arange(A + 1))       # candidates of pose a: first[a] .. first[a + 1] - 1
+    nxt = first[:-1].copy()                                   # next unscreened candidate of each pose
+    passed = [[] for _ in range(A)]                           # screened candidates that passed, not yet fine-checked
+    result: dict[int, object] = {}                            # pose -> ground truth, or None when it failed
+    screens: dict[int, tuple] = {}                            # screen renders kept when they are the final ones
+    while True:
+        # Poses still open, in order, while they can be among the first ``want`` successes.
+        active, wins = [], 0
+        for a in range(A):
+            if wins + len(active) >= want:
+                break
+            if a in result:
+                wins += result[a] is not None
+            else:
+                active.append(a)
+        if not active:
+            break
+        # Fine-check the candidates that passed the screen; screen more for poses without any.
+        fine, to_screen = [], []
+        for a in active:
+            if passed[a]:
+                fine.append((a, passed[a].pop(0)))
+            elif nxt[a] < first[a + 1]:
+                stop = min(nxt[a] + _SCREEN_ROUND, first[a + 1])
+                to_screen.extend(range(nxt[a], stop))
+                nxt[a] = stop
+            else:
+                result[a] = None
+        if fine:
+            k = np.array([c for _, c in fine])
+            renders = _render_pairs(renderer, w1[k], w2[k], preset.resolution) \
+                if preset.resolution != preset.screen_resolution else None
+            for j, (a, c) in enumerate(fine):
+                views = tuple(x[j] for x in renders) if renders is not None else screens.pop(c)
+                gt = pair_ground_truth(scene, w1[c], w2[c], *views, K_fine, min_area_fraction=preset.min_area_fraction)
+                if lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches:
+                    result[a] = gt
+        if to_screen:
+            k = np.array(to_screen)
+            ids1, depth1, ids2, depth2 = screen = _render_pairs(renderer, w1[k], w2[k], preset.screen_resolution)
+            ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches
+            overlap = np.zeros(k.size)
+            sel = np.flatnonzero(ok)
+            overlap[sel] = image_overlap(depth1[sel], depth2[sel], w2[k[sel]].inverse().compose(w1[k[sel]]), K_screen)
+            ok &= (lo <= overlap) & (overlap <= hi)
+            if preset.overlap_decay is not None:
+                ok &= keep_draw[k] < np.exp(-overlap / preset.overlap_decay)
+            for j in np.flatnonzero(ok):
+                passed[attempt[k[j]]].append(int(k[j]))
+                if preset.resolution == preset.screen_resolution:   # the screening render is the final one
+                    screens[int(k[j])] = tuple(x[j] for x in screen)
+    return [result[a] for a in sorted(result) if result[a] is not None][:want]
 
 
 def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCache):
@@ -323,8 +365,9 @@ def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _Roo
     emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, _PAIR, index, _APPEARANCE))
     init = preset.initial.sample(gt.pose, _rng(seed, _PAIR, index, _INITIAL))
     cls = init if isinstance(preset.initial, TemplateInit) else preset.classifier.sample(gt.pose, _rng(seed, _PAIR, index, _CLASSIFIER))
-    p1 = PlaneSet(det1.planes.normals, det1.planes.offsets, masks=det1.planes.masks, embeddings=emb1)
-    p2 = PlaneSet(det2.planes.normals, det2.planes.offsets, masks=det2.planes.masks, embeddings=emb2)
+    # The detections' checked planes with the appearance model's float64 (M, dim) embeddings.
+    p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)
+    p2 = PlaneSet._trusted(det2.planes.normals, det2.planes.offsets, det2.planes.masks, emb2)
     if preset.matcher == "oracle":
         cand = oracle_matches(det1.source, det2.source, gt.matches)
     elif isinstance(preset.matcher, CorruptedMatcher):

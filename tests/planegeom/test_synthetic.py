@@ -136,6 +136,58 @@ def test_stream_continues_the_set_serial_or_parallel():
     assert first[0].problem.planes1.masks.shape[1:] == (48, 64)  # training streams: coarse masks
 
 
+def _screen_everything(preset, scene, renderer, w1, w2, keep_draw, attempt, A, want):
+    """Reference for ``_screen_block``: every candidate screened in one render, then each relative pose's
+    screen-passing candidates fine-checked in order."""
+    from planegeom.synthetic import _render_pairs
+    from planegeom.views import image_overlap, pair_ground_truth, shared_planes
+
+    lo, hi = preset.overlap_range
+    ids1, depth1, ids2, depth2 = _render_pairs(renderer, w1, w2, preset.screen_resolution)
+    ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches
+    overlap = image_overlap(depth1, depth2, w2.inverse().compose(w1), scale_intrinsics(MP3D_K, preset.screen_resolution))
+    ok &= (lo <= overlap) & (overlap <= hi) & (keep_draw < np.exp(-overlap / preset.overlap_decay))
+    found, taken = [], set()
+    for k in np.flatnonzero(ok):
+        if attempt[k] in taken or len(found) == want:
+            continue
+        views = tuple(x[0] for x in _render_pairs(renderer, w1[k:k + 1], w2[k:k + 1], preset.resolution))
+        gt = pair_ground_truth(scene, w1[k], w2[k], *views, scale_intrinsics(MP3D_K, preset.resolution),
+                               min_area_fraction=preset.min_area_fraction)
+        if lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches:
+            taken.add(attempt[k])
+            found.append(gt)
+    return found
+
+
+@pytest.mark.parametrize("name, changes", [("mp3d-train", {}), ("scannet-train", {"resolution": (32, 24)}),
+                                           ("mp3d-like", {"pairs_per_room": 3})])
+def test_lazy_screening_keeps_the_pairs_of_screening_every_candidate(monkeypatch, name, changes):
+    # _screen_block renders a candidate only when its outcome can matter; the pairs must be those that
+    # screening every candidate of the block gives, in the same order.
+    import planegeom.synthetic as synthetic
+
+    preset = get_preset(name).replace(**changes)
+    blocks = []
+
+    def recording(*args):
+        out = original(*args)
+        blocks.append((args, out))
+        return out
+
+    original = synthetic._screen_block
+    monkeypatch.setattr(synthetic, "_screen_block", recording)
+    generate(preset, 2 * preset.pairs_per_room, seed=4)
+    assert sum(len(out) for _, out in blocks) == 2 * preset.pairs_per_room
+    for args, out in blocks:
+        expected = _screen_everything(*args)
+        assert len(out) == len(expected)
+        for a, b in zip(out, expected):
+            assert a.world_from_cam1.t.tobytes() == b.world_from_cam1.t.tobytes()
+            assert a.world_from_cam2.R.tobytes() == b.world_from_cam2.R.tobytes()
+            assert a.overlap == b.overlap and np.array_equal(a.matches, b.matches)
+
+
 def test_presets_are_named_and_listed():
     for name in ("mp3d-like", "scannet-like", "mp3d-realistic", "scannet-realistic", "mp3d-noise-0.1m-5deg",
                  "mp3d-noise-0.3m-15deg", "mp3d-train"):
