@@ -177,7 +177,7 @@ _REALISTIC_MATCHER = SinkhornMatcher(dustbin=-2.0)
 #: and ``*-realistic-train`` are their training streams (other rooms, coarse masks), on which option
 #: defaults are tuned (``planegeom tune``), never on the test sets.
 PRESETS: dict[str, SyntheticPreset] = {}
-_TRAIN = dict(pairs_per_room=8, resolution=(64, 48), screen_resolution=(32, 24))
+_TRAIN = dict(pairs_per_room=16, resolution=(32, 24), screen_resolution=(32, 24))
 
 
 def _register_presets() -> None:
@@ -187,8 +187,10 @@ def _register_presets() -> None:
             PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level))
         PRESETS[f"{family}-realistic"] = make(f"{family}-realistic", detection=_realistic_detection(),
                                               appearance=_REALISTIC_APPEARANCE[family], matcher=_REALISTIC_MATCHER)
-        # Training streams: plane sets only (no masks are needed for the pose head) at a coarse
-        # resolution, screened coarser still, with eight consecutive pairs sharing a room.
+        # Training streams: plane sets for the pose head (which reads no masks), rendered, screened and
+        # stored at 32 x 24, with sixteen consecutive pairs sharing a room. Their plane statistics
+        # (visible and matched planes, normal ranks) stay as close to the test sets' as at 64 x 48; the
+        # overlap, measured on the coarser grid, comes out about 2.5 points lower (README, Performance).
         PRESETS[f"{family}-train"] = make(f"{family}-train", **_TRAIN)
         PRESETS[f"{family}-realistic-train"] = dataclasses.replace(
             PRESETS[f"{family}-realistic"], name=f"{family}-realistic-train", **_TRAIN)
@@ -290,7 +292,7 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
     nxt = first[:-1].copy()                                   # next unscreened candidate of each pose
     passed = [[] for _ in range(A)]                           # screened candidates that passed, not yet fine-checked
     result: dict[int, object] = {}                            # pose -> ground truth, or None when it failed
-    screens: dict[int, tuple] = {}                            # screen renders kept when they are the final ones
+    screens: dict[int, tuple] = {}                            # screen renders and overlaps kept when they are final
     while True:
         # Poses still open, in order, while they can be among the first ``want`` successes.
         active, wins = [], 0
@@ -319,8 +321,9 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
             renders = _render_pairs(renderer, w1[k], w2[k], preset.resolution) \
                 if preset.resolution != preset.screen_resolution else None
             for j, (a, c) in enumerate(fine):
-                views = tuple(x[j] for x in renders) if renders is not None else screens.pop(c)
-                gt = pair_ground_truth(scene, w1[c], w2[c], *views, K_fine, min_area_fraction=preset.min_area_fraction)
+                views, known = (tuple(x[j] for x in renders), None) if renders is not None else screens.pop(c)
+                gt = pair_ground_truth(scene, w1[c], w2[c], *views, K_fine, min_area_fraction=preset.min_area_fraction,
+                                       overlap=known)
                 if lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches:
                     result[a] = gt
         if to_screen:
@@ -336,7 +339,7 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
             for j in np.flatnonzero(ok):
                 passed[attempt[k[j]]].append(int(k[j]))
                 if preset.resolution == preset.screen_resolution:   # the screening render is the final one
-                    screens[int(k[j])] = tuple(x[j] for x in screen)
+                    screens[int(k[j])] = tuple(x[j] for x in screen), overlap[j]
     return [result[a] for a in sorted(result) if result[a] is not None][:want]
 
 
@@ -447,7 +450,7 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
     with mp.get_context("spawn").Pool(workers) as pool:
         # A bounded window of chunks in flight (Pool.imap would drain the endless iterator).
         window = collections.deque(pool.apply_async(_generate_chunk, ((preset, seed, list(range(k, k + step))),))
-                                   for k in itertools.islice(starts, 2 * workers))
+                                   for k in itertools.islice(starts, 8 * workers))
         while True:
             items = window.popleft().get()
             k = next(starts)

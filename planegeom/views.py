@@ -127,9 +127,10 @@ class PairGroundTruth:
 
 
 def pair_ground_truth(scene, world_from_cam1: Pose, world_from_cam2: Pose, plane_id1, depth1, plane_id2, depth2, K, *,
-                      min_area_fraction: float) -> PairGroundTruth:
+                      min_area_fraction: float, overlap: float | None = None) -> PairGroundTruth:
     """Assemble a ``PairGroundTruth`` from the two rendered views of ``scene`` (a ``planegeom.scenes.Scene``;
-    plane ids and depths at one resolution, K the intrinsics of that resolution)."""
+    plane ids and depths at one resolution, K the intrinsics of that resolution); ``overlap``: the
+    ``image_overlap`` of these depths when the caller has already computed it."""
     pose = world_from_cam2.inverse().compose(world_from_cam1)
     views = []
     for w, pid in ((world_from_cam1, plane_id1), (world_from_cam2, plane_id2)):
@@ -142,5 +143,5 @@ def pair_ground_truth(scene, world_from_cam1: Pose, world_from_cam2: Pose, plane
     common = np.intersect1d(ids1, ids2)
     matches = np.stack([np.searchsorted(ids1, common), np.searchsorted(ids2, common)], 1).astype(np.int64)
     rank = int(normal_rank(ps1.normals[matches[:, 0]])) if len(common) else 0
-    overlap = image_overlap(depth1, depth2, pose, K)
+    overlap = image_overlap(depth1, depth2, pose, K) if overlap is None else float(overlap)
     return PairGroundTruth(pose, world_from_cam1, world_from_cam2, ids1, ids2, ps1, ps2, matches, overlap, rank)

@@ -133,7 +133,7 @@ def test_stream_continues_the_set_serial_or_parallel():
     items = [next(par) for _ in range(2)]
     par.close()
     assert [it.gt.pose.t.tobytes() for it in items] == [it.gt.pose.t.tobytes() for it in first]
-    assert first[0].problem.planes1.masks.shape[1:] == (48, 64)  # training streams: coarse masks
+    assert first[0].problem.planes1.masks.shape[1:] == (24, 32)  # training streams: coarse masks
 
 
 def _screen_everything(preset, scene, renderer, w1, w2, keep_draw, attempt, A, want):
@@ -160,7 +160,7 @@ def _screen_everything(preset, scene, renderer, w1, w2, keep_draw, attempt, A, w
     return found
 
 
-@pytest.mark.parametrize("name, changes", [("mp3d-train", {}), ("scannet-train", {"resolution": (32, 24)}),
+@pytest.mark.parametrize("name, changes", [("mp3d-train", {}), ("scannet-train", {"resolution": (64, 48)}),
                                            ("mp3d-like", {"pairs_per_room": 3})])
 def test_lazy_screening_keeps_the_pairs_of_screening_every_candidate(monkeypatch, name, changes):
     # _screen_block renders a candidate only when its outcome can matter; the pairs must be those that
