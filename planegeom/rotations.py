@@ -53,7 +53,11 @@ def matrix_to_quat_wxyz(R, *, canonical: bool = True) -> np.ndarray:
 
     canonical: flip the sign so that w >= 0 (the official data's convention for ground truth).
     """
-    R = _checks.rotations(R, "R")
+    return _quat_wxyz_of(_checks.rotations(R, "R"), canonical)
+
+
+def _quat_wxyz_of(R: np.ndarray, canonical: bool = True) -> np.ndarray:
+    """``matrix_to_quat_wxyz`` of rotations that are already checked."""
     flat = R.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
         return np.zeros(R.shape[:-2] + (4,))

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .adapters import pose_from_official, pose_to_habitat
+from .adapters import _flip_pose, pose_from_official
 from .pose import Pose
+from .rotations import _quat_wxyz_of
 
 __all__ = ["PoseTemplates", "load_templates", "TEMPLATE_SETS"]
 
@@ -94,8 +95,8 @@ class PoseTemplates:
         """(rotation_index, translation_index), int arrays of the pose's batch shape: the nearest centres."""
         if not isinstance(pose, Pose):
             raise ValueError(f"pose: expected a Pose, got {type(pose).__name__}")
-        R_h, t_h = pose_to_habitat(pose.R, pose.t)
-        q = Pose._unchecked(R_h, t_h).as_quat_wxyz()
+        R_h, t_h = _flip_pose(pose.R, pose.t)     # to Habitat axes; a Pose's rotations are already checked
+        q = _quat_wxyz_of(R_h)
         ri = np.argmax(np.abs(q @ self.quaternions_wxyz.T), axis=-1)
         ti = np.argmin(((t_h[..., None, :] - self.translations_habitat) ** 2).sum(-1), axis=-1)
         return ri, ti
