@@ -50,6 +50,10 @@ def test_pair_ground_truth_transfers_with_the_pose():
     assert gt.planes1.masks.shape == (len(gt.ids1), 120, 160)
     assert 0.05 < gt.overlap < 0.95
     assert gt.rank == 3
+    assert gt.overlap == image_overlap(pair.depth1, pair.depth2, gt.pose, scale_intrinsics(MP3D_K, size))
+    known = pair_ground_truth(_BOX_SCENE, w1, w2, pair.plane_id1, pair.depth1, pair.plane_id2, pair.depth2,
+                              scale_intrinsics(MP3D_K, size), min_area_fraction=0.01, overlap=0.25)
+    assert known.overlap == 0.25 and np.array_equal(known.matches, gt.matches)   # a given overlap is kept
 
 
 def test_overlap_extremes():
