@@ -104,11 +104,12 @@ class Ransac3plOptions(RansacOptions):
 
 @dataclass(frozen=True)
 class Ransac2plOptions(Ransac3plOptions):
-    """``Ransac3plOptions`` with minimal sets of two correspondences; its angle threshold, chosen by the
-    same command, is 30° (45° scored the same rotation median, 8.88°, and 1 mm worse in translation)."""
+    """``Ransac3plOptions`` with minimal sets of two correspondences; its thresholds, chosen by the same
+    command, are 30° and 1.5 m (8.03°, 0.865 m there, against 8.73°, 0.853 m at 30° and 0.8 m)."""
 
     sample_size: int = 2
     angle_threshold_deg: float = 30.0
+    offset_threshold_m: float = 1.5
 
 
 class _RansacRefiner(Refiner):
@@ -151,11 +152,11 @@ class OnePlaneRefinerOptions:
     """Scorer widths of the analytic one-plane refiners (see ``SoftInlierScorer``): rot_scale in
     unit-normal distance, trans_scale in metres, temperature of the score softmax (Avg and Min-Cost
     ignore the scorer). Defaults chosen by ``planegeom tune`` on 300 pairs of ``mp3d-realistic-train``
-    (seed 1) for the Soft fusion: 0.2, 2 m, 2; Max-Score has its own (``MaxScoreRefinerOptions``)."""
+    (seed 1) for the Soft fusion: 0.4, 0.5 m, 0.5; Max-Score has its own (``MaxScoreRefinerOptions``)."""
 
-    rot_scale: float = 0.2
-    trans_scale: float = 2.0
-    temperature: float = 2.0
+    rot_scale: float = 0.4
+    trans_scale: float = 0.5
+    temperature: float = 0.5
     upright_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self):
@@ -165,11 +166,11 @@ class OnePlaneRefinerOptions:
 
 @dataclass(frozen=True)
 class MaxScoreRefinerOptions(OnePlaneRefinerOptions):
-    """``OnePlaneRefinerOptions`` tuned for the Max-Score fusion (same command): 0.4 and 0.1 m (the
+    """``OnePlaneRefinerOptions`` tuned for the Max-Score fusion (same command): 0.4 and 0.25 m (the
     temperature does not matter to a maximum)."""
 
     rot_scale: float = 0.4
-    trans_scale: float = 0.1
+    trans_scale: float = 0.25
 
 
 @dataclass(frozen=True)
