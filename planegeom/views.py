@@ -138,7 +138,7 @@ def pair_ground_truth(scene, world_from_cam1: Pose, world_from_cam2: Pose, plane
         n, d = scene.planes_in_camera(w)
         n, d = n[ids], d[ids]
         masks = pid[None] == ids[:, None, None]
-        views.append((ids, PlaneSet._trusted(n, d, masks)))   # exact planes seen from their front (d > 0)
+        views.append((ids, PlaneSet(n, d, masks=masks)))
     (ids1, ps1), (ids2, ps2) = views
     common = np.intersect1d(ids1, ids2)
     matches = np.stack([np.searchsorted(ids1, common), np.searchsorted(ids2, common)], 1).astype(np.int64)
