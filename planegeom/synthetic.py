@@ -448,9 +448,11 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
     step = max(preset.pairs_per_room, 8)
     starts = itertools.count(start, step)
     with mp.get_context("spawn").Pool(workers) as pool:
-        # A bounded window of chunks in flight (Pool.imap would drain the endless iterator).
+        # A bounded window of chunks in flight (Pool.imap would drain the endless iterator): deep enough
+        # that a slow room does not leave the other workers idle, shallow with 640 x 480 images.
+        depth = (2 if preset.rgb else 8) * workers
         window = collections.deque(pool.apply_async(_generate_chunk, ((preset, seed, list(range(k, k + step))),))
-                                   for k in itertools.islice(starts, 8 * workers))
+                                   for k in itertools.islice(starts, depth))
         while True:
             items = window.popleft().get()
             k = next(starts)
