@@ -74,12 +74,10 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
     return -lam_n * angle - lam_d * offset
 
 
-def _logsumexp(x: np.ndarray, axis: int, *, finite_max: bool = False) -> np.ndarray:
-    """log(sum(exp(x))) along ``axis``; rows that are all -inf give -inf. ``finite_max``: the caller
-    guarantees every maximum along ``axis`` is finite, which skips the guard (the same bytes)."""
+def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
+    """log(sum(exp(x))) along ``axis``; rows that are all -inf give -inf."""
     m = x.max(axis=axis, keepdims=True)
-    if not finite_max:
-        m = np.where(np.isfinite(m), m, 0.0)
+    m = np.where(np.isfinite(m), m, 0.0)
     s = np.exp(x - m).sum(axis=axis, keepdims=True)
     with np.errstate(divide="ignore"):
         np.log(s, out=s)
@@ -134,20 +132,49 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
     v = np.zeros(lead + (K2 + 1,))
     finite_mu, finite_nu = np.isfinite(log_mu), np.isfinite(log_nu)
     dense = bool(finite_mu.all() and finite_nu.all())   # no padding: every row and column takes part
-    with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
-        for _ in range(iters):
-            if dense:
-                u = log_mu - _logsumexp(Z + v[..., None, :], axis=-1, finite_max=True)
-                v_next = log_nu - _logsumexp(Z + u[..., :, None], axis=-2, finite_max=True)
-            else:
+    if dense:
+        u, v = _dense_potentials(Z, log_mu, log_nu, iters)
+    else:
+        with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
+            for _ in range(iters):
                 u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
                 v_next = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
-            # u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping
-            # there gives the same bytes as running all ``iters``.
-            if (v_next == v).all():
-                break
-            v = v_next
+                if (v_next == v).all():   # a fixed point, see _dense_potentials
+                    break
+                v = v_next
     return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
+
+
+def _dense_potentials(Z: np.ndarray, log_mu: np.ndarray, log_nu: np.ndarray, iters: int):
+    """Sinkhorn potentials (u, v) from zero when every row and column takes part (every maximum is
+    finite): ``_logsumexp`` written out into two reused buffers, the same operations in the same order.
+
+    u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping there
+    gives the same bytes as running all ``iters``.
+    """
+    v = np.zeros(log_nu.shape)
+    rows, cols = np.empty_like(Z), np.empty_like(Z)
+    for _ in range(iters):
+        np.add(Z, v[..., None, :], out=rows)
+        m = rows.max(axis=-1, keepdims=True)
+        np.subtract(rows, m, out=rows)
+        np.exp(rows, out=rows)
+        s = rows.sum(axis=-1, keepdims=True)
+        np.log(s, out=s)
+        s += m
+        u = log_mu - s[..., 0]
+        np.add(Z, u[..., :, None], out=cols)
+        m = cols.max(axis=-2, keepdims=True)
+        np.subtract(cols, m, out=cols)
+        np.exp(cols, out=cols)
+        s = cols.sum(axis=-2, keepdims=True)
+        np.log(s, out=s)
+        s += m
+        v_next = log_nu - s[..., 0, :]
+        if (v_next == v).all():
+            break
+        v = v_next
+    return u, v
 
 
 def mutual_matches(log_assignment, threshold: float = 0.2) -> np.ndarray:
