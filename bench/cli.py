@@ -63,10 +63,12 @@ def _generate(args) -> int:
 
 
 def _synthbench(args) -> int:
-    from .synthetic_throughput import format_synthetic_report, run_synthetic_throughput
+    from .synthetic_throughput import format_stage_times, format_synthetic_report, run_stage_times, run_synthetic_throughput
 
     print(format_synthetic_report(run_synthetic_throughput(test_pairs=args.test_pairs, train_pairs=args.train_pairs,
                                                            workers=args.workers, seed=args.seed)))
+    for preset in (args.stages or ["mp3d-train"]) if args.stages is not None else ():
+        print(format_stage_times(preset, run_stage_times(preset, pairs=args.stage_pairs, seed=args.seed)))
     return 0
 
 
@@ -147,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     sb.add_argument("--train-pairs", type=_positive_int, default=1000)
     sb.add_argument("--workers", type=_positive_int, default=2, help="processes of the parallel training stream")
     sb.add_argument("--seed", type=int, default=0)
+    sb.add_argument("--stages", nargs="*", metavar="PRESET",
+                    help="also split these presets' time per pair into stages (default with no name: mp3d-train)")
+    sb.add_argument("--stage-pairs", type=_positive_int, default=400, help="pairs timed by stage")
     sb.set_defaults(func=_synthbench)
 
     lb = sub.add_parser("learnbench", help="inference throughput of the paper-size NOPE-SAC pose head (pairs/s, GFLOP/s vs torch matmul)")

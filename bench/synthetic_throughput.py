@@ -5,10 +5,14 @@ core, i.e. >= 16.7 pairs/s, and training streams (no RGB) at >= 500 pairs/s. The
 in a process pinned to one CPU; each training stream (oracle ``mp3d-train`` and ``mp3d-realistic-train``
 with the Sinkhorn matcher, by default) is timed serially (pinned) and with ``workers`` processes
 (``planegeom.synthetic.stream(..., workers=N)``), after a warm-up that imports and starts everything.
+``run_stage_times`` splits one preset's time per pair into its stages (the room, ray casting, screening,
+ground truth, the rest of the camera-pair search, the observation models), in a pinned process.
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import os
 import time
 
@@ -16,7 +20,7 @@ from planegeom.synthetic import generate, stream
 
 from .core_throughput import _pin_one_core
 
-__all__ = ["TARGETS", "run_synthetic_throughput", "format_synthetic_report"]
+__all__ = ["TARGETS", "run_synthetic_throughput", "format_synthetic_report", "run_stage_times", "format_stage_times"]
 
 TARGETS = {"test set, one core (pairs/s)": 1000 / 60, "training stream (pairs/s)": 500}
 
@@ -64,4 +68,62 @@ def format_synthetic_report(report: dict) -> str:
             continue
         target = TARGETS.get(key) or (TARGETS["training stream (pairs/s)"] if " stream, " in key else None)
         lines.append(f"  {key:<50} {value:9.1f}" + (f"   target >= {target:.1f}" if target else ""))
+    return "\n".join(lines)
+
+
+#: Stages of a pair, as (label, functions of ``planegeom.synthetic`` whose time they are).
+_STAGES = (("room (scene generation)", ("generate_scene",)),
+           ("ray casting", ("_render_pairs",)),
+           ("screening (shared planes, overlap)", ("shared_planes", "image_overlap")),
+           ("ground truth", ("pair_ground_truth",)))
+
+
+def run_stage_times(preset: str = "mp3d-train", pairs: int = 400, seed: int = 0) -> dict:
+    """{stage: ms per pair} of ``pairs`` pairs of ``preset`` generated serially in a process pinned to
+    one CPU (after a warm-up room), with "total"; the stages are exclusive and sum to the total.
+
+    Stage times come from wrapping the named functions of ``planegeom.synthetic`` for the run; "camera
+    pairs, other" is the rest of the per-room search (placements, free-space tests, relative poses, the
+    ray-casting scene), "observation models" everything outside the per-room search.
+    """
+    import planegeom.synthetic as synthetic
+
+    spent = collections.Counter()
+
+    def timed(name, f):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                spent[name] += time.perf_counter() - start
+        return wrapper
+
+    names = [n for _, group in _STAGES for n in group] + ["_room_pairs"]
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    _pin_one_core()
+    try:
+        with contextlib.ExitStack() as stack:
+            for name in names:
+                original = getattr(synthetic, name)
+                setattr(synthetic, name, timed(name, original))
+                stack.callback(setattr, synthetic, name, original)
+            synthetic.generate(preset, 16, seed + 1)  # warm-up
+            spent.clear()
+            start = time.perf_counter()
+            synthetic.generate(preset, pairs, seed)
+            total = time.perf_counter() - start
+    finally:
+        if affinity is not None:
+            os.sched_setaffinity(0, affinity)
+    ms = {label: 1e3 * sum(spent[n] for n in group) / pairs for label, group in _STAGES}
+    ms["camera pairs, other"] = 1e3 * spent["_room_pairs"] / pairs - sum(ms.values())
+    ms["observation models"] = 1e3 * (total - spent["_room_pairs"]) / pairs
+    ms["total"] = 1e3 * total / pairs
+    return ms
+
+
+def format_stage_times(preset: str, ms: dict) -> str:
+    lines = [f"{preset}: ms per pair by stage (one pinned core)"]
+    lines += [f"  {stage:<40} {value:7.2f}" for stage, value in ms.items()]
     return "\n".join(lines)

@@ -55,3 +55,16 @@ def test_synthbench_reports_rates():
     report = run_synthetic_throughput(test_pairs=2, train_presets=("mp3d-train",), train_pairs=4, workers=1)
     assert report["test set, one core (pairs/s)"] > 0 and report["mp3d-train stream, one core (pairs/s)"] > 0
     assert "target >= 500.0" in format_synthetic_report(report).splitlines()[-1]
+
+
+def test_stage_times_sum_to_the_total():
+    from bench.synthetic_throughput import format_stage_times, run_stage_times
+
+    ms = run_stage_times("mp3d-train", pairs=8, seed=3)
+    assert set(ms) == {"room (scene generation)", "ray casting", "screening (shared planes, overlap)", "ground truth",
+                       "camera pairs, other", "observation models", "total"}
+    assert all(v >= 0 for v in ms.values()) and ms["ray casting"] > 0 and ms["observation models"] > 0
+    assert abs(sum(v for k, v in ms.items() if k != "total") - ms["total"]) < 1e-6 * ms["total"]
+    assert "ray casting" in format_stage_times("mp3d-train", ms)
+    import planegeom.synthetic as synthetic
+    assert synthetic._render_pairs.__name__ == "_render_pairs"   # the wrappers are removed again
