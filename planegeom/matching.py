@@ -74,15 +74,20 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
     return -lam_n * angle - lam_d * offset
 
 
-def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
-    """log(sum(exp(x))) along ``axis``; rows that are all -inf give -inf."""
+def _logsumexp_into(x: np.ndarray, axis: int, *, guard: bool = True) -> np.ndarray:
+    """log(sum(exp(x))) along ``axis`` (kept as a length-1 axis), overwriting ``x`` (a temporary);
+    rows that are all -inf give -inf. ``guard=False``: the caller guarantees every maximum along
+    ``axis`` is finite, which skips the guard (the same bytes)."""
     m = x.max(axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    s = np.exp(x - m).sum(axis=axis, keepdims=True)
+    if guard:
+        m = np.where(np.isfinite(m), m, 0.0)
+    np.subtract(x, m, out=x)
+    np.exp(x, out=x)
+    s = x.sum(axis=axis, keepdims=True)
     with np.errstate(divide="ignore"):
         np.log(s, out=s)
     s += m
-    return s.squeeze(axis)
+    return s
 
 
 def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=None) -> np.ndarray:
@@ -137,8 +142,8 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
     else:
         with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
             for _ in range(iters):
-                u = np.where(finite_mu, log_mu - _logsumexp(Z + v[..., None, :], axis=-1), -np.inf)
-                v_next = np.where(finite_nu, log_nu - _logsumexp(Z + u[..., :, None], axis=-2), -np.inf)
+                u = np.where(finite_mu, log_mu - _logsumexp_into(Z + v[..., None, :], -1)[..., 0], -np.inf)
+                v_next = np.where(finite_nu, log_nu - _logsumexp_into(Z + u[..., :, None], -2)[..., 0, :], -np.inf)
                 if (v_next == v).all():   # a fixed point, see _dense_potentials
                     break
                 v = v_next
@@ -147,7 +152,7 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
 
 def _dense_potentials(Z: np.ndarray, log_mu: np.ndarray, log_nu: np.ndarray, iters: int):
     """Sinkhorn potentials (u, v) from zero when every row and column takes part (every maximum is
-    finite): ``_logsumexp`` written out into two reused buffers, the same operations in the same order.
+    finite), the log-sum-exps computed in two reused buffers.
 
     u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping there
     gives the same bytes as running all ``iters``.
@@ -155,22 +160,8 @@ def _dense_potentials(Z: np.ndarray, log_mu: np.ndarray, log_nu: np.ndarray, ite
     v = np.zeros(log_nu.shape)
     rows, cols = np.empty_like(Z), np.empty_like(Z)
     for _ in range(iters):
-        np.add(Z, v[..., None, :], out=rows)
-        m = rows.max(axis=-1, keepdims=True)
-        np.subtract(rows, m, out=rows)
-        np.exp(rows, out=rows)
-        s = rows.sum(axis=-1, keepdims=True)
-        np.log(s, out=s)
-        s += m
-        u = log_mu - s[..., 0]
-        np.add(Z, u[..., :, None], out=cols)
-        m = cols.max(axis=-2, keepdims=True)
-        np.subtract(cols, m, out=cols)
-        np.exp(cols, out=cols)
-        s = cols.sum(axis=-2, keepdims=True)
-        np.log(s, out=s)
-        s += m
-        v_next = log_nu - s[..., 0, :]
+        u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1, guard=False)[..., 0]
+        v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2, guard=False)[..., 0, :]
         if (v_next == v).all():
             break
         v = v_next
