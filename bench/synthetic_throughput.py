@@ -46,19 +46,26 @@ def run_synthetic_throughput(*, test_preset: str = "mp3d-like", test_pairs: int 
     if workers > 1:
         for preset in train_presets:
             report[f"{preset} stream, {workers} workers (pairs/s)"] = _stream_rate(preset, train_pairs, workers, seed)
-    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    report["pinning"] = _pin_one_core()
-    try:
+    with _one_core() as report["pinning"]:
         generate(test_preset, 5, seed + 1)  # warm-up
         start = time.perf_counter()
         generate(test_preset, test_pairs, seed)
         report["test set, one core (pairs/s)"] = test_pairs / (time.perf_counter() - start)
         for preset in train_presets:
             report[f"{preset} stream, one core (pairs/s)"] = _stream_rate(preset, train_pairs, 1, seed)
+    return report
+
+
+@contextlib.contextmanager
+def _one_core():
+    """Pin this process to one CPU for the block (yields ``_pin_one_core``'s description), then restore
+    its affinity."""
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    try:
+        yield _pin_one_core()
     finally:
         if affinity is not None:
             os.sched_setaffinity(0, affinity)
-    return report
 
 
 def format_synthetic_report(report: dict) -> str:
@@ -100,22 +107,16 @@ def run_stage_times(preset: str = "mp3d-train", pairs: int = 400, seed: int = 0)
         return wrapper
 
     names = [n for _, group in _STAGES for n in group] + ["_room_pairs"]
-    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    _pin_one_core()
-    try:
-        with contextlib.ExitStack() as stack:
-            for name in names:
-                original = getattr(synthetic, name)
-                setattr(synthetic, name, timed(name, original))
-                stack.callback(setattr, synthetic, name, original)
-            synthetic.generate(preset, 16, seed + 1)  # warm-up
-            spent.clear()
-            start = time.perf_counter()
-            synthetic.generate(preset, pairs, seed)
-            total = time.perf_counter() - start
-    finally:
-        if affinity is not None:
-            os.sched_setaffinity(0, affinity)
+    with _one_core(), contextlib.ExitStack() as stack:
+        for name in names:
+            original = getattr(synthetic, name)
+            setattr(synthetic, name, timed(name, original))
+            stack.callback(setattr, synthetic, name, original)
+        synthetic.generate(preset, 16, seed + 1)  # warm-up
+        spent.clear()
+        start = time.perf_counter()
+        synthetic.generate(preset, pairs, seed)
+        total = time.perf_counter() - start
     ms = {label: 1e3 * sum(spent[n] for n in group) / pairs for label, group in _STAGES}
     ms["camera pairs, other"] = 1e3 * spent["_room_pairs"] / pairs - sum(ms.values())
     ms["observation models"] = 1e3 * (total - spent["_room_pairs"]) / pairs

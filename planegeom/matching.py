@@ -133,39 +133,24 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
         log_mu[..., K1] = np.log(n2) + norm
         log_nu = np.where(cv_ext, norm[..., None], -np.inf)
         log_nu[..., K2] = np.log(n1) + norm
-    u = np.zeros(lead + (K1 + 1,))
-    v = np.zeros(lead + (K2 + 1,))
     finite_mu, finite_nu = np.isfinite(log_mu), np.isfinite(log_nu)
     dense = bool(finite_mu.all() and finite_nu.all())   # no padding: every row and column takes part
-    if dense:
-        u, v = _dense_potentials(Z, log_mu, log_nu, iters)
-    else:
-        with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
-            for _ in range(iters):
-                u = np.where(finite_mu, log_mu - _logsumexp_into(Z + v[..., None, :], -1)[..., 0], -np.inf)
-                v_next = np.where(finite_nu, log_nu - _logsumexp_into(Z + u[..., :, None], -2)[..., 0, :], -np.inf)
-                if (v_next == v).all():   # a fixed point, see _dense_potentials
-                    break
-                v = v_next
+    v = np.zeros(lead + (K2 + 1,))
+    rows, cols = np.empty_like(Z), np.empty_like(Z)     # reused log-sum-exp buffers
+    with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
+        for _ in range(iters):
+            u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1, guard=not dense)[..., 0]
+            if not dense:
+                u = np.where(finite_mu, u, -np.inf)
+            v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2, guard=not dense)[..., 0, :]
+            if not dense:
+                v_next = np.where(finite_nu, v_next, -np.inf)
+            # u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping
+            # there gives the same bytes as running all ``iters``.
+            if (v_next == v).all():
+                break
+            v = v_next
     return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
-
-
-def _dense_potentials(Z: np.ndarray, log_mu: np.ndarray, log_nu: np.ndarray, iters: int):
-    """Sinkhorn potentials (u, v) from zero when every row and column takes part (every maximum is
-    finite), the log-sum-exps computed in two reused buffers.
-
-    u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping there
-    gives the same bytes as running all ``iters``.
-    """
-    v = np.zeros(log_nu.shape)
-    rows, cols = np.empty_like(Z), np.empty_like(Z)
-    for _ in range(iters):
-        u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1, guard=False)[..., 0]
-        v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2, guard=False)[..., 0, :]
-        if (v_next == v).all():
-            break
-        v = v_next
-    return u, v
 
 
 def mutual_matches(log_assignment, threshold: float = 0.2) -> np.ndarray:
