@@ -76,16 +76,15 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
 
 def _logsumexp_into(x: np.ndarray, axis: int, *, guard: bool = True) -> np.ndarray:
     """log(sum(exp(x))) along ``axis`` (kept as a length-1 axis), overwriting ``x`` (a temporary);
-    rows that are all -inf give -inf. ``guard=False``: the caller guarantees every maximum along
+    rows that are all -inf give -inf (call it under ``np.errstate(divide="ignore")``). ``guard=False``: the caller guarantees every maximum along
     ``axis`` is finite, which skips the guard (the same bytes)."""
-    m = x.max(axis=axis, keepdims=True)
+    m = np.maximum.reduce(x, axis=axis, keepdims=True)
     if guard:
         m = np.where(np.isfinite(m), m, 0.0)
     np.subtract(x, m, out=x)
     np.exp(x, out=x)
-    s = x.sum(axis=axis, keepdims=True)
-    with np.errstate(divide="ignore"):
-        np.log(s, out=s)
+    s = np.add.reduce(x, axis=axis, keepdims=True)
+    np.log(s, out=s)
     s += m
     return s
 
@@ -135,9 +134,30 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
         log_nu[..., K2] = np.log(n1) + norm
     finite_mu, finite_nu = np.isfinite(log_mu), np.isfinite(log_nu)
     dense = bool(finite_mu.all() and finite_nu.all())   # no padding: every row and column takes part
-    v = np.zeros(lead + (K2 + 1,))
+    flat = (() if lead == () else (-1,))   # one problem, or the batch flattened
+    u, v = _potentials(*(a.reshape(flat + a.shape[-k:]) for a, k in ((Z, 2), (log_mu, 1), (log_nu, 1),
+                                                                     (finite_mu, 1), (finite_nu, 1))), dense, iters)
+    u, v = u.reshape(lead + (K1 + 1,)), v.reshape(lead + (K2 + 1,))
+    return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
+
+
+def _potentials(Z, log_mu, log_nu, finite_mu, finite_nu, dense: bool, iters: int):
+    """Sinkhorn potentials u (..., K1 + 1) and v (..., K2 + 1) of one problem Z (K1 + 1, K2 + 1) or a
+    batch (B, K1 + 1, K2 + 1) after ``iters`` alternating updates from v = 0.
+
+    u depends on v alone, so once a problem's v repeats exactly every later iteration repeats too: the
+    problem stops there (the same bytes as running all ``iters``); in a batch the others go on, each
+    computed as it would be with every problem present.
+    """
+    batched = Z.ndim == 3
+    if batched:
+        out_u, out_v, active = np.empty(log_mu.shape), np.empty(log_nu.shape), np.arange(len(Z))
+        if not len(Z):
+            return out_u, out_v
+    v = np.zeros(log_nu.shape)
     rows, cols = np.empty_like(Z), np.empty_like(Z)     # reused log-sum-exp buffers
-    with np.errstate(invalid="ignore"):  # -inf - (-inf) on padding rows, discarded by np.where
+    # -inf - (-inf) and log(0) on padding rows, discarded by np.where
+    with np.errstate(invalid="ignore", divide="ignore"):
         for _ in range(iters):
             u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1, guard=not dense)[..., 0]
             if not dense:
@@ -145,13 +165,24 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
             v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2, guard=not dense)[..., 0, :]
             if not dense:
                 v_next = np.where(finite_nu, v_next, -np.inf)
-            # u depends on v alone, so once v repeats exactly every later iteration repeats too: stopping
-            # there gives the same bytes as running all ``iters``.
-            if (v_next == v).all():
-                break
+            if not batched:
+                if (v_next == v).all():
+                    return u, v
+            else:
+                done = np.logical_and.reduce(v_next == v, axis=-1)
+                if done.any():
+                    out_u[active[done]], out_v[active[done]] = u[done], v[done]
+                    keep = ~done
+                    if not keep.any():
+                        return out_u, out_v
+                    active, Z, u, v_next = active[keep], Z[keep], u[keep], v_next[keep]
+                    log_mu, log_nu, finite_mu, finite_nu = log_mu[keep], log_nu[keep], finite_mu[keep], finite_nu[keep]
+                    rows, cols = rows[: len(active)], cols[: len(active)]
             v = v_next
-    return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
-
+    if not batched:
+        return u, v
+    out_u[active], out_v[active] = u, v
+    return out_u, out_v
 
 def mutual_matches(log_assignment, threshold: float = 0.2) -> np.ndarray:
     """Matches from a Sinkhorn output: mutual maxima of the inner block above a threshold.

@@ -241,6 +241,39 @@ def test_sinkhorn_batched_equals_loop(seed):
     np.testing.assert_allclose(logP[1, 2], sinkhorn(S[1, 2], 0.5, 50), atol=1e-12)
 
 
+def _reference_batched(S, alpha, iters):
+    """``reference_sinkhorn`` on a dense batch (B, K1, K2), with sinkhorn's log-sum-exp steps, for exactly ``iters``."""
+    B, K1, K2 = S.shape
+    Z = np.full((B, K1 + 1, K2 + 1), float(alpha))
+    Z[:, :K1, :K2] = S
+    norm = -np.log(K1 + K2)
+    log_mu = np.append(np.full(K1, norm), np.log(K2) + norm)
+    log_nu = np.append(np.full(K2, norm), np.log(K1) + norm)
+    v = np.zeros((B, K2 + 1))
+    for _ in range(iters):
+        u = log_mu - _lse_like_sinkhorn(Z + v[:, None, :], -1)
+        v = log_nu - _lse_like_sinkhorn(Z + u[:, :, None], -2)
+    return Z + u[:, :, None] + v[:, None, :] - norm
+
+
+@settings(max_examples=10)
+@given(seeds)
+def test_sinkhorn_batch_problems_stop_apart_with_the_bytes_of_every_iteration(seed):
+    # Problems of a batch converge after different numbers of iterations (scores of different scales);
+    # each stops on its own, which must give the bytes of running all ``iters`` on the whole batch.
+    rng = rng_of(seed)
+    K1, K2 = int(rng.integers(1, 12)), int(rng.integers(1, 12))
+    S = rng.standard_normal((6, K1, K2)) * np.array([0.1, 0.5, 1.0, 3.0, 6.0, 10.0])[:, None, None]
+    for iters in (3, 200):
+        assert sinkhorn(S, -1.0, iters).tobytes() == _reference_batched(S, -1.0, iters).tobytes()
+    # With padding: a problem's bytes do not depend on when the others of its batch stop.
+    rv, cv = rng.random((6, K1)) > 0.3, rng.random((6, K2)) > 0.3
+    logP = sinkhorn(S, -1.0, row_valid=rv, col_valid=cv)
+    for b in range(6):
+        alone = sinkhorn(S[b:b + 1], -1.0, row_valid=rv[b:b + 1], col_valid=cv[b:b + 1])
+        assert alone.tobytes() == logP[b:b + 1].tobytes()
+
+
 def test_sinkhorn_without_valid_planes_is_minus_inf():
     logP = sinkhorn(np.zeros((3, 2)), 1.0, row_valid=np.zeros(3, bool), col_valid=np.zeros(2, bool))
     assert logP.shape == (4, 3)
