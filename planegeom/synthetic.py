@@ -177,7 +177,7 @@ _REALISTIC_MATCHER = SinkhornMatcher(dustbin=-2.0)
 #: and ``*-realistic-train`` are their training streams (other rooms, coarse masks), on which option
 #: defaults are tuned (``planegeom tune``), never on the test sets.
 PRESETS: dict[str, SyntheticPreset] = {}
-_TRAIN = dict(pairs_per_room=16, resolution=(32, 24), screen_resolution=(32, 24))
+_TRAIN = dict(pairs_per_room=16, resolution=(32, 24), screen_resolution=(16, 12))
 
 
 def _register_presets() -> None:
@@ -216,15 +216,15 @@ def _rng(seed: int, domain: int, index: int, stream: int) -> np.random.Generator
 
 
 class _RoomCache:
-    """The last room: its scene, renderer and accepted camera pairs (consecutive pairs reuse them)."""
+    """The last room's pairs (``_room_items``): consecutive pairs of one room reuse them."""
 
     def __init__(self):
         self.key = None
         self.value = None
 
-    def get(self, preset: SyntheticPreset, seed: int, room: int):
+    def get(self, preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]:
         if self.key is None or self.key[0] is not preset or self.key[1:] != (seed, room):
-            self.key, self.value = (preset, seed, room), _room_pairs(preset, seed, room)
+            self.key, self.value = (preset, seed, room), _room_items(preset, seed, room)
         return self.value
 
 
@@ -343,16 +343,39 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
     return [result[a] for a in sorted(result) if result[a] is not None][:want]
 
 
-def _find_cameras(preset: SyntheticPreset, seed: int, index: int, cache: _RoomCache):
-    """(scene, renderer, ground truth) of pair ``index``: pair ``index % pairs_per_room`` of its room."""
-    scene, renderer, pairs = cache.get(preset, seed, index // preset.pairs_per_room)
-    return scene, renderer, pairs[index % preset.pairs_per_room]
+def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]:
+    """The ``pairs_per_room`` pairs of room ``room``: its camera pairs (``_room_pairs``), each observed
+    with its own generators; a ``SinkhornMatcher`` matches the room's pairs in one batch."""
+    scene, renderer, gts = _room_pairs(preset, seed, room)
+    first = room * preset.pairs_per_room
+    seen = [_observe(preset, seed, first + k, scene, renderer, gt) for k, gt in enumerate(gts)]
+    if isinstance(preset.matcher, SinkhornMatcher):
+        candidates = preset.matcher.match_many([(o.planes1, o.planes2, o.initial) for o in seen])
+    else:
+        candidates = [o.candidates for o in seen]
+    return [PairItem(PairProblem(o.planes1, o.planes2, c.matches, o.initial, MP3D_K, image1=o.images[0],
+                                 image2=o.images[1], match_scores=c.scores, template_probs=o.template_probs,
+                                 template_set=preset.cameras.templates), o.gt)
+            for o, c in zip(seen, candidates)]
 
 
-def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _RoomCache | None = None) -> PairItem:
-    """Pair ``index`` of the set (preset, seed): the problem and its ground truth."""
-    cache = _RoomCache() if cache is None else cache
-    scene, renderer, gt = _find_cameras(preset, seed, index, cache)
+@dataclass(frozen=True, eq=False)
+class _Observed:
+    """One pair's observations: detected planes with embeddings, the initial pose, the classifier's
+    probabilities, the RGB images (or None), the ground truth and, from a per-pair matcher, the
+    candidate matches (None when the matcher works per room)."""
+
+    planes1: PlaneSet
+    planes2: PlaneSet
+    initial: Pose
+    template_probs: tuple
+    images: tuple
+    gt: GroundTruth
+    candidates: object
+
+
+def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt) -> _Observed:
+    """Observations of pair ``index`` (ground truth ``gt`` of ``_room_pairs``), from its own generators."""
     image1 = image2 = None
     gt_planes = (gt.planes1, gt.planes2)
     if preset.rgb:
@@ -371,21 +394,23 @@ def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _Roo
     # The detections' checked planes with the appearance model's float64 (M, dim) embeddings.
     p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)
     p2 = PlaneSet._trusted(det2.planes.normals, det2.planes.offsets, det2.planes.masks, emb2)
+    cand = None
     if preset.matcher == "oracle":
         cand = oracle_matches(det1.source, det2.source, gt.matches)
     elif isinstance(preset.matcher, CorruptedMatcher):
         cand = preset.matcher.match(det1.source, det2.source, gt.matches, _rng(seed, _PAIR, index, _MATCHING),
                                     embeddings1=emb1, embeddings2=emb2)
-    else:
-        cand = preset.matcher.match(p1, p2, init.pose)
-    problem = PairProblem(p1, p2, cand.matches, init.pose, MP3D_K, image1=image1, image2=image2,
-                          match_scores=cand.scores, template_probs=cls.template_probs,
-                          template_set=preset.cameras.templates)
     truth = GroundTruth(pose=gt.pose, matches=true_matches(det1.source, det2.source, gt.matches),
                         planes1=gt_planes[0], planes2=gt_planes[1], gt_matches=gt.matches,
                         source1=det1.source, source2=det2.source, overlap=gt.overlap, rank=gt.rank,
                         world_from_cam1=gt.world_from_cam1, world_from_cam2=gt.world_from_cam2)
-    return PairItem(problem, truth)
+    return _Observed(p1, p2, init.pose, cls.template_probs, (image1, image2), truth, cand)
+
+
+def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _RoomCache | None = None) -> PairItem:
+    """Pair ``index`` of the set (preset, seed): the problem and its ground truth."""
+    cache = _RoomCache() if cache is None else cache
+    return cache.get(preset, seed, index // preset.pairs_per_room)[index % preset.pairs_per_room]
 
 
 def _generate_chunk(args) -> list[PairItem]:

@@ -61,6 +61,9 @@ class CandidateMatches:
         return self.matches.shape[0]
 
 
+_NO_MATCHES = CandidateMatches(np.zeros((0, 2), np.int64), np.zeros(0))  # read-only, shared
+
+
 def _sources(source1, source2, gt_correspondences):
     s1 = _knobs.indices(source1, "source1", low=-1)
     s2 = _knobs.indices(source2, "source2", low=-1)
@@ -240,8 +243,37 @@ class SinkhornMatcher:
         """Candidate matches of the detected planes (with embeddings) of both views under ``initial``."""
         S = self.scores(planes1, planes2, initial)
         if S.size == 0:
-            return CandidateMatches(np.zeros((0, 2), np.int64), np.zeros(0))
-        log_p = sinkhorn(S, self.dustbin, self.iters)
+            return _NO_MATCHES
+        return self._candidates(sinkhorn(S, self.dustbin, self.iters))
+
+    def match_many(self, pairs) -> list[CandidateMatches]:
+        """``match`` of several pairs [(planes1, planes2, initial), ...] with one batched Sinkhorn.
+
+        The score matrices are padded to the largest (padding is masked out), which changes the order
+        of some sums: a pair's scores agree with ``match`` to about 1e-15, not to the last bit. A list
+        of one pair gives ``match``'s bytes.
+        """
+        pairs = list(pairs)
+        if len(pairs) == 1:
+            return [self.match(*pairs[0])]
+        S = [self.scores(*p) for p in pairs]
+        full = [b for b, s in enumerate(S) if s.size]
+        out = [_NO_MATCHES] * len(S)
+        if not full:
+            return out
+        K1, K2 = max(S[b].shape[0] for b in full), max(S[b].shape[1] for b in full)
+        Z, rv, cv = np.zeros((len(full), K1, K2)), np.zeros((len(full), K1), bool), np.zeros((len(full), K2), bool)
+        for k, b in enumerate(full):
+            m1, m2 = S[b].shape
+            Z[k, :m1, :m2], rv[k, :m1], cv[k, :m2] = S[b], True, True
+        log_p = sinkhorn(Z, self.dustbin, self.iters, row_valid=rv, col_valid=cv)
+        for k, b in enumerate(full):
+            m1, m2 = S[b].shape
+            out[b] = self._candidates(log_p[k][np.ix_(np.r_[:m1, K1], np.r_[:m2, K2])])
+        return out
+
+    def _candidates(self, log_p: np.ndarray) -> CandidateMatches:
+        """Mutual matches of one Sinkhorn output (M1 + 1, M2 + 1) and their probabilities."""
         pairs = assignment_pairs(mutual_matches(log_p, self.threshold))
         return CandidateMatches(pairs, np.clip(np.exp(log_p[pairs[:, 0], pairs[:, 1]]), 0.0, 1.0))
 

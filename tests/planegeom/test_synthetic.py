@@ -30,13 +30,13 @@ def test_depth_of_every_pixel_lies_on_its_plane():
     # at least 80 % of all pixels are hits, and every hit satisfies n . X = d of its plane.
     preset = get_preset("mp3d-like")
     from planegeom import Pose
-    from planegeom.synthetic import _RoomCache, _find_cameras
+    from planegeom.synthetic import _room_pairs
 
     size = preset.resolution
     rays = pixel_rays(scale_intrinsics(MP3D_K, size), size)
     hits = pixels = 0
     for index in range(4):
-        scene, renderer, gt = _find_cameras(preset, 0, index, _RoomCache())
+        scene, renderer, (gt,) = _room_pairs(preset, 0, index)  # one pair per room
         for w in (gt.world_from_cam1, gt.world_from_cam2):
             ids, depth = renderer.render(w, MP3D_K, size=size)
             n, d = scene.planes_in_camera(w)

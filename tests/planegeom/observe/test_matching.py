@@ -168,6 +168,30 @@ def test_sinkhorn_matches_are_mutual_and_its_knobs_move_precision_and_recall():
     assert quality[0.5].precision > 0.7
 
 
+
+def test_sinkhorn_match_many_equals_match_pair_by_pair():
+    init = RegressionInit.preset("mp3d")
+    matcher = SinkhornMatcher(dustbin=-2.0)
+    pairs = []
+    for seed in range(12):
+        g, d1, d2, e1, e2 = observed(seed, appearance=AppearanceModel(view_noise=2.0), manhattan=True)
+        pose = init.sample(g.pose, np.random.default_rng(seed)).pose
+        pairs.append(_sinkhorn_inputs(g, d1, d2, e1, e2, pose))
+    # A pair with no plane in view 1 sits in the batch too.
+    p1 = pairs[0][0]
+    pairs.insert(5, (dataclasses.replace(p1.take(np.zeros(0, int)), embeddings=np.zeros((0, 256))), *pairs[0][1:]))
+    assert len({len(p[0]) for p in pairs}) > 3   # sizes differ, so the batch is padded
+    many = matcher.match_many(pairs)
+    assert len(many) == len(pairs) and len(many[5]) == 0
+    for p, m in zip(pairs, many):
+        alone = matcher.match(*p)
+        np.testing.assert_array_equal(m.matches, alone.matches)
+        np.testing.assert_allclose(m.scores, alone.scores, rtol=0, atol=1e-12)
+    one = matcher.match_many(pairs[1:2])[0]
+    alone = matcher.match(*pairs[1])
+    assert one.matches.tobytes() == alone.matches.tobytes() and one.scores.tobytes() == alone.scores.tobytes()
+    assert matcher.match_many([]) == []
+
 def test_match_quality_by_hand_and_pooled():
     q = match_quality(np.array([[0, 1], [2, 2], [3, 0]]), np.array([[0, 1], [3, 3]]))
     assert (q.true_positives, q.predicted, q.actual) == (1, 3, 2)
