@@ -21,6 +21,7 @@ Reference: DESIGN.md, "Synthetic sparse-view data"; research/ecosystem.md (ray c
 from __future__ import annotations
 
 import os
+from functools import lru_cache
 
 import numpy as np
 
@@ -81,9 +82,17 @@ def pixel_centres(size, k_size=K_SIZE) -> np.ndarray:
     """(H, W, 2) coordinates (x, y), in the ``k_size`` image, of the pixel centres of an image of
     ``size`` = (W, H) covering the same field of view."""
     (W, H), (WK, HK) = _size(size), _size(k_size, "k_size")
+    return _pixel_centres(W, H, WK, HK).copy()
+
+
+@lru_cache(maxsize=16)
+def _pixel_centres(W: int, H: int, WK: int, HK: int) -> np.ndarray:
+    """``pixel_centres``, read-only and kept (every render of a size reuses them)."""
     x = (np.arange(W) + 0.5) * (WK / W) - 0.5
     y = (np.arange(H) + 0.5) * (HK / H) - 0.5
-    return np.stack(np.meshgrid(x, y), axis=-1)
+    out = np.stack(np.meshgrid(x, y), axis=-1)
+    out.flags.writeable = False
+    return out
 
 
 class SceneRenderer:
@@ -210,7 +219,11 @@ class SceneRenderer:
         # Per view and plane: the camera's signed distance to the plane (the camera-frame offset) and
         # m = R^T n (minus the camera-frame normal); a hit's z-depth is -height / (m . ray).
         height = (C @ self.scene.plane_normals.T - self.scene.plane_offsets).ravel()
-        m = np.einsum("bji,pj->ibp", R, self.scene.plane_normals).reshape(3, -1)
+        # m sums its three products in order, which gives the bytes of einsum("bji,pj->ibp", R, n) in a
+        # seventh of the time at these sizes.
+        Rt, n = np.swapaxes(R, -1, -2), self.scene.plane_normals
+        m = (Rt[..., 0, None] * n[:, 0] + Rt[..., 1, None] * n[:, 1] + Rt[..., 2, None] * n[:, 2]).transpose(1, 0, 2)
+        m = m.reshape(3, -1)
         flat = np.arange(B)[:, None] * P + np.maximum(pid, 0)
         h = height[flat]
         slope = m[0][flat] * cam[..., 0] + m[1][flat] * cam[..., 1] + m[2][flat]
@@ -256,7 +269,7 @@ class SceneRenderer:
         """
         pose, K = _pose(world_from_cam), _intrinsics(K)
         W, H = _size(size)
-        pid, depth, _ = self._cast_views(pose, K, pixel_centres((W, H)).reshape(-1, 2))
+        pid, depth, _ = self._cast_views(pose, K, _pixel_centres(W, H, *K_SIZE).reshape(-1, 2))
         return pid.astype(np.int32).reshape(pose.shape + (H, W)), depth.reshape(pose.shape + (H, W))
 
     # appearance ----------------------------------------------------------------------------------

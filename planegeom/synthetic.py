@@ -318,13 +318,18 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
                 result[a] = None
         if fine:
             k = np.array([c for _, c in fine])
-            renders = _render_pairs(renderer, w1[k], w2[k], preset.resolution) \
-                if preset.resolution != preset.screen_resolution else None
+            if preset.resolution != preset.screen_resolution:
+                renders = _render_pairs(renderer, w1[k], w2[k], preset.resolution)
+                overlaps = image_overlap(renders[1], renders[3], w2[k].inverse().compose(w1[k]), K_fine)
+                views = [tuple(x[j] for x in renders) for j in range(k.size)]
+            else:
+                views, overlaps = zip(*(screens.pop(c) for c in k.tolist()))
             for j, (a, c) in enumerate(fine):
-                views, known = (tuple(x[j] for x in renders), None) if renders is not None else screens.pop(c)
-                gt = pair_ground_truth(scene, w1[c], w2[c], *views, K_fine, min_area_fraction=preset.min_area_fraction,
-                                       overlap=known)
-                if lo <= gt.overlap <= hi and gt.matches.shape[0] >= preset.min_matches:
+                if not lo <= overlaps[j] <= hi:
+                    continue
+                gt = pair_ground_truth(scene, w1[c], w2[c], *views[j], K_fine, min_area_fraction=preset.min_area_fraction,
+                                       overlap=overlaps[j])
+                if gt.matches.shape[0] >= preset.min_matches:
                     result[a] = gt
         if to_screen:
             k = np.array(to_screen)
