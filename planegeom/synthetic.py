@@ -6,15 +6,16 @@ appearance, matching, initial pose, template classifier). Pair i of ``generate(p
 depends only on (preset, seed, i): it is pair ``i % preset.pairs_per_room`` of room
 ``i // preset.pairs_per_room``, whose scene comes from ``SeedSequence([seed, 2, room, attempt])`` and
 whose camera pairs from ``SeedSequence([seed, 3, room, attempt])``; its observations come from
-``SeedSequence([seed, 1, i, stream])``. So the same preset and seed give the same bytes in any order,
-serial or in parallel.
+``SeedSequence([seed, 1, i, stream])``, except the initial poses and classifier outputs, drawn for a
+whole room from the streams of its first pair. Pairs are made a room at a time, so the same preset and
+seed give the same bytes in any order, serial or in parallel.
 
 Per room: draw the scene; draw relative poses ``cam2_from_cam1`` from the templates, each tried at
 random camera-1 placements in free space; reject a candidate when camera 2 is outside the room or
 inside furniture, when the image overlap is outside ``overlap_range`` or when fewer than
 ``min_matches`` planes are visible in both views (over ``min_area_fraction`` of each image). Per pair:
-observe the detections of each view, appearance embeddings, the initial pose, the template
-classifier, candidate matches.
+observe the detections of each view, appearance embeddings, candidate matches (a Sinkhorn matcher
+batches a room's pairs); per room: the initial poses and the template classifier.
 
 Convention: OpenCV cameras, metres, ``cam2_from_cam1``; K is the 640 x 480 MP3D intrinsics for every
 preset (masks at a lower resolution cover the same field of view, see ``render.scale_intrinsics``).
@@ -34,6 +35,7 @@ from .camera_pairs import CAMERA_PRESETS, CameraPairConfig, first_camera_candida
 from .dataset import GroundTruth, PairItem
 from .observe import (
     AppearanceModel,
+    CandidateMatches,
     CorruptedMatcher,
     DetectionModel,
     IdentityInit,
@@ -41,7 +43,6 @@ from .observe import (
     RegressionInit,
     SinkhornMatcher,
     TemplateInit,
-    oracle_matches,
     true_matches,
 )
 from .planes import PlaneSet
@@ -353,7 +354,14 @@ def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]
     with its own generators; a ``SinkhornMatcher`` matches the room's pairs in one batch."""
     scene, renderer, gts = _room_pairs(preset, seed, room)
     first = room * preset.pairs_per_room
-    seen = [_observe(preset, seed, first + k, scene, renderer, gt) for k, gt in enumerate(gts)]
+    # The initial poses and the classifier's outputs of the room's pairs are drawn together, from the
+    # streams of its first pair (with one pair per room, exactly that pair's own).
+    poses = Pose._unchecked(np.stack([g.pose.R for g in gts]), np.stack([g.pose.t for g in gts]))
+    init = preset.initial.sample(poses, _rng(seed, _PAIR, first, _INITIAL))
+    cls = init if isinstance(preset.initial, TemplateInit) else \
+        preset.classifier.sample(poses, _rng(seed, _PAIR, first, _CLASSIFIER))
+    seen = [_observe(preset, seed, first + k, scene, renderer, gt, Pose._unchecked(init.pose.R[k], init.pose.t[k]),
+                     tuple(p[k] for p in cls.template_probs)) for k, gt in enumerate(gts)]
     if isinstance(preset.matcher, SinkhornMatcher):
         candidates = preset.matcher.match_many([(o.planes1, o.planes2, o.initial) for o in seen])
     else:
@@ -379,8 +387,10 @@ class _Observed:
     candidates: object
 
 
-def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt) -> _Observed:
-    """Observations of pair ``index`` (ground truth ``gt`` of ``_room_pairs``), from its own generators."""
+def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt, initial: Pose,
+             template_probs: tuple) -> _Observed:
+    """Observations of pair ``index`` (ground truth ``gt`` of ``_room_pairs``; its initial pose and
+    classifier probabilities drawn per room) from its own generators."""
     image1 = image2 = None
     gt_planes = (gt.planes1, gt.planes2)
     if preset.rgb:
@@ -394,22 +404,21 @@ def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt
     det2 = preset.detection.detect(gt_planes[1], _rng(seed, _PAIR, index, _DETECT2))
     labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
     emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, _PAIR, index, _APPEARANCE))
-    init = preset.initial.sample(gt.pose, _rng(seed, _PAIR, index, _INITIAL))
-    cls = init if isinstance(preset.initial, TemplateInit) else preset.classifier.sample(gt.pose, _rng(seed, _PAIR, index, _CLASSIFIER))
     # The detections' checked planes with the appearance model's float64 (M, dim) embeddings.
     p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)
     p2 = PlaneSet._trusted(det2.planes.normals, det2.planes.offsets, det2.planes.masks, emb2)
+    matches = true_matches(det1.source, det2.source, gt.matches)
     cand = None
-    if preset.matcher == "oracle":
-        cand = oracle_matches(det1.source, det2.source, gt.matches)
+    if preset.matcher == "oracle":   # ``oracle_matches``: the true matches, score 1
+        cand = CandidateMatches(matches, np.ones(matches.shape[0]))
     elif isinstance(preset.matcher, CorruptedMatcher):
         cand = preset.matcher.match(det1.source, det2.source, gt.matches, _rng(seed, _PAIR, index, _MATCHING),
                                     embeddings1=emb1, embeddings2=emb2)
-    truth = GroundTruth(pose=gt.pose, matches=true_matches(det1.source, det2.source, gt.matches),
+    truth = GroundTruth(pose=gt.pose, matches=matches,
                         planes1=gt_planes[0], planes2=gt_planes[1], gt_matches=gt.matches,
                         source1=det1.source, source2=det2.source, overlap=gt.overlap, rank=gt.rank,
                         world_from_cam1=gt.world_from_cam1, world_from_cam2=gt.world_from_cam2)
-    return _Observed(p1, p2, init.pose, cls.template_probs, (image1, image2), truth, cand)
+    return _Observed(p1, p2, initial, template_probs, (image1, image2), truth, cand)
 
 
 def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _RoomCache | None = None) -> PairItem:

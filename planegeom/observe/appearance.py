@@ -83,9 +83,14 @@ class PlaneLabels:
         if parent.size and parent.max() >= inst.size:
             raise ValueError(f"instance_ids: {inst.size} GT planes, but a detection comes from GT plane {parent.max()}")
         shown = parent >= 0
-        instance = np.where(shown, inst[np.where(shown, parent, 0)] if inst.size else -1, -1)
-        group = np.where(shown, grp[np.where(shown, parent, 0)] if grp.size else -1, -1)
-        return cls(instance.astype(np.int64), group.astype(np.int64), detections.spurious)
+        instance = np.where(shown, inst[np.where(shown, parent, 0)] if inst.size else -1, -1).astype(np.int64)
+        group = np.where(shown, grp[np.where(shown, parent, 0)] if grp.size else -1, -1).astype(np.int64)
+        # -1 exactly for random planes (parent -1, so spurious) in both: the invariants hold by construction.
+        obj = object.__new__(cls)
+        for name, a in (("instance", instance), ("group", group), ("spurious", detections.spurious)):
+            a.flags.writeable = False
+            object.__setattr__(obj, name, a)
+        return obj
 
 
 @dataclass(frozen=True)

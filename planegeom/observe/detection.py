@@ -125,6 +125,17 @@ class Detections:
         if np.unique(self.source[true]).size != int(true.sum()):
             raise ValueError("source: a GT plane can give at most one true detection")
 
+    @classmethod
+    def _trusted(cls, planes: PlaneSet, source: np.ndarray, parent: np.ndarray) -> Detections:
+        """Detections the model computed and owns (int64 arrays of matching lengths), made read-only in
+        place, without checks (the synthetic pair loop)."""
+        obj = object.__new__(cls)
+        for name, a in (("planes", planes), ("source", source), ("parent", parent)):
+            if name != "planes":
+                a.flags.writeable = False
+            object.__setattr__(obj, name, a)
+        return obj
+
     def __len__(self) -> int:
         return len(self.planes)
 
@@ -234,7 +245,9 @@ class DetectionModel:
             for k in range(n_rand):
                 masks[base.size + k] = _rectangle_mask(H, W, rng)
             masks = masks[order]
-        return Detections(PlaneSet(normals[order], offsets[order], masks), source[order], parent[order])
+        # Unit normals (perturbed unit normals, renormalised), offsets >= min_offset_m > 0, indices by
+        # construction: the outputs need no second check.
+        return Detections._trusted(PlaneSet._trusted(normals[order], offsets[order], masks), source[order], parent[order])
 
     def _random_planes(self, k: int, rng) -> tuple[np.ndarray, np.ndarray]:
         if k == 0:
