@@ -359,6 +359,23 @@ def _overlap(p: np.ndarray, q: np.ndarray) -> bool:
     return True
 
 
+def _disc(p: np.ndarray) -> tuple[float, float, float]:
+    """(x, y, r): a disc around the vertex mean of the polygon p (k, 2) containing it (radius padded
+    by 1e-9 relative, so that discs apart guarantee polygons apart despite rounding)."""
+    P = p.tolist()
+    cx, cy = sum(x for x, _ in P) / len(P), sum(y for _, y in P) / len(P)
+    r = max(((x - cx) ** 2 + (y - cy) ** 2) ** 0.5 for x, y in P)
+    return cx, cy, r * (1 + 1e-9) + 1e-12
+
+
+def _overlap_fast(p: np.ndarray, disc_p, q: np.ndarray, disc_q) -> bool:
+    """``_overlap`` with the polygons' ``_disc`` first: polygons in discs that are apart are apart."""
+    (px, py, pr), (qx, qy, qr) = disc_p, disc_q
+    if (px - qx) ** 2 + (py - qy) ** 2 > (pr + qr) ** 2:
+        return False
+    return _overlap(p, q)
+
+
 def _rectangle(centre, axis, half_length: float, half_width: float) -> np.ndarray:
     """Counter-clockwise corners (4, 2) of a rectangle with long axis ``axis`` (unit 2-vector)."""
     u = np.asarray(axis, float)
@@ -513,7 +530,7 @@ def _place_furniture(rng, ring, notch, walls, H, c: RoomConfig):
     names = list(_CATALOGUE)
     draw_p = np.array([_CATALOGUE[k][5] for k in names])
     lengths = np.array([w.length for w in walls])
-    zones = _door_zones(walls)
+    zones = [(z, _disc(z)) for z in _door_zones(walls)]
     budget = _MAX_FURNITURE_AREA * _polygon_area(ring)
     boxes, heights, kinds, inflated = [], [], [], []
     for _ in range(count):
@@ -544,12 +561,14 @@ def _place_furniture(rng, ring, notch, walls, H, c: RoomConfig):
                 continue
             if notch is not None and _overlap(box, _inflate_axis_aligned(notch, clearance)):
                 continue
-            if any(_overlap(box, z) for z in zones) or any(_overlap(box, other) for other in inflated):
+            disc = _disc(box)
+            if any(_overlap_fast(box, disc, *other) for other in zones + inflated):
                 continue
             boxes.append(box)
             heights.append(height)
             kinds.append(k)
-            inflated.append(_rectangle(centre, axis, half_l + _FURNITURE_GAP, half_w + _FURNITURE_GAP))
+            grown = _rectangle(centre, axis, half_l + _FURNITURE_GAP, half_w + _FURNITURE_GAP)
+            inflated.append((grown, _disc(grown)))
             budget -= 4 * half_l * half_w
             break
     return (np.array(boxes).reshape(-1, 4, 2), np.array(heights, dtype=float), np.array(kinds, dtype=np.int32))
