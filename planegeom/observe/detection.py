@@ -266,8 +266,7 @@ def _fragment_mask(parent: np.ndarray, rng) -> np.ndarray:
     k = rng.integers(ys.size)
     phi = rng.uniform(0.0, 2.0 * np.pi)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    yy, xx = np.mgrid[y0:y1, x0:x1]
-    side = (xx - xs[k]) * np.cos(phi) + (yy - ys[k]) * np.sin(phi) >= 0
+    side = (np.arange(x0, x1) - xs[k])[None, :] * np.cos(phi) + (np.arange(y0, y1) - ys[k])[:, None] * np.sin(phi) >= 0
     out = np.zeros_like(parent)
     out[y0:y1, x0:x1] = parent[y0:y1, x0:x1] & side
     return out

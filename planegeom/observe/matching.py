@@ -219,8 +219,7 @@ class SinkhornMatcher:
         if not (self.use_appearance or self.use_geometry):
             raise ValueError("use_appearance, use_geometry: at least one score term must be on")
 
-    def scores(self, planes1: PlaneSet, planes2: PlaneSet, initial: Pose) -> np.ndarray:
-        """The score matrix S (M1, M2) of the detected planes under the initial pose ``cam2_from_cam1``."""
+    def _check(self, planes1: PlaneSet, planes2: PlaneSet, initial: Pose) -> None:
         for name, ps in (("planes1", planes1), ("planes2", planes2)):
             if not isinstance(ps, PlaneSet) or ps.normals.ndim != 2:
                 raise ValueError(f"{name}: expected an unbatched PlaneSet, got {type(ps).__name__}")
@@ -229,6 +228,10 @@ class SinkhornMatcher:
                                  "(make them with AppearanceModel.embed)")
         if not isinstance(initial, Pose) or initial.shape != ():
             raise ValueError("initial: expected an unbatched Pose")
+
+    def scores(self, planes1: PlaneSet, planes2: PlaneSet, initial: Pose) -> np.ndarray:
+        """The score matrix S (M1, M2) of the detected planes under the initial pose ``cam2_from_cam1``."""
+        self._check(planes1, planes2, initial)
         M1, M2 = len(planes1), len(planes2)
         S = np.zeros((M1, M2))
         if self.use_appearance:
@@ -247,28 +250,42 @@ class SinkhornMatcher:
         return self._candidates(sinkhorn(S, self.dustbin, self.iters))
 
     def match_many(self, pairs) -> list[CandidateMatches]:
-        """``match`` of several pairs [(planes1, planes2, initial), ...] with one batched Sinkhorn.
+        """``match`` of several pairs [(planes1, planes2, initial), ...] with one batched score matrix
+        and Sinkhorn.
 
-        The score matrices are padded to the largest (padding is masked out), which changes the order
-        of some sums: a pair's scores agree with ``match`` to about 1e-15, not to the last bit. A list
-        of one pair gives ``match``'s bytes.
+        The pairs are padded to the largest plane sets (the padding is masked out), which changes the
+        order of some sums: a pair's scores agree with ``match`` to about 1e-15, not to the last bit.
+        A list of one pair gives ``match``'s bytes.
         """
         pairs = list(pairs)
         if len(pairs) == 1:
             return [self.match(*pairs[0])]
-        S = [self.scores(*p) for p in pairs]
-        full = [b for b, s in enumerate(S) if s.size]
-        out = [_NO_MATCHES] * len(S)
+        for p in pairs:
+            self._check(*p)
+        sizes = [(len(p1), len(p2)) for p1, p2, _ in pairs]
+        full = [b for b, (m1, m2) in enumerate(sizes) if m1 and m2]
+        out = [_NO_MATCHES] * len(pairs)
         if not full:
             return out
-        K1, K2 = max(S[b].shape[0] for b in full), max(S[b].shape[1] for b in full)
-        Z, rv, cv = np.zeros((len(full), K1, K2)), np.zeros((len(full), K1), bool), np.zeros((len(full), K2), bool)
+        B, K1, K2 = len(full), max(sizes[b][0] for b in full), max(sizes[b][1] for b in full)
+        S, rv, cv = np.zeros((B, K1, K2)), np.zeros((B, K1), bool), np.zeros((B, K2), bool)
+        # Padding planes: the unit normal z at offset 1 m (any valid plane; their scores are masked out).
+        n1, d1 = np.tile([0.0, 0.0, 1.0], (B, K1, 1)), np.ones((B, K1))
+        n2, d2 = np.tile([0.0, 0.0, 1.0], (B, K2, 1)), np.ones((B, K2))
         for k, b in enumerate(full):
-            m1, m2 = S[b].shape
-            Z[k, :m1, :m2], rv[k, :m1], cv[k, :m2] = S[b], True, True
-        log_p = sinkhorn(Z, self.dustbin, self.iters, row_valid=rv, col_valid=cv)
+            (p1, p2, _), (m1, m2) = pairs[b], sizes[b]
+            rv[k, :m1], cv[k, :m2] = True, True
+            n1[k, :m1], d1[k, :m1], n2[k, :m2], d2[k, :m2] = p1.normals, p1.offsets, p2.normals, p2.offsets
+            if self.use_appearance:
+                S[k, :m1, :m2] += self.embedding_scale * _cosines(p1.embeddings, p2.embeddings, m1, m2)
+        if self.use_geometry:
+            R = np.stack([pairs[b][2].R for b in full])
+            t = np.stack([pairs[b][2].t for b in full])
+            S += geometric_affinity(n1, d1, n2, d2, R, t, normal_weight=self.normal_weight,
+                                    offset_weight=self.offset_weight)
+        log_p = sinkhorn(S, self.dustbin, self.iters, row_valid=rv, col_valid=cv)
         for k, b in enumerate(full):
-            m1, m2 = S[b].shape
+            m1, m2 = sizes[b]
             out[b] = self._candidates(log_p[k][np.ix_(np.r_[:m1, K1], np.r_[:m2, K2])])
         return out
 
