@@ -146,12 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     sb = sub.add_parser("synthbench", help="throughput of the synthetic benchmark (test set on one core, training streams)")
     sb.add_argument("--test-pairs", type=_positive_int, default=200)
-    sb.add_argument("--train-pairs", type=_positive_int, default=1000)
+    sb.add_argument("--train-pairs", type=_positive_int, default=2000)
     sb.add_argument("--workers", type=_positive_int, default=2, help="processes of the parallel training stream")
     sb.add_argument("--seed", type=int, default=0)
     sb.add_argument("--stages", nargs="*", metavar="PRESET",
                     help="also split these presets' time per pair into stages (default with no name: mp3d-train)")
-    sb.add_argument("--stage-pairs", type=_positive_int, default=400, help="pairs timed by stage")
+    sb.add_argument("--stage-pairs", type=_positive_int, default=512,
+                    help="pairs timed by stage (whole rooms of 16 and 32 pairs)")
     sb.set_defaults(func=_synthbench)
 
     lb = sub.add_parser("learnbench", help="inference throughput of the paper-size NOPE-SAC pose head (pairs/s, GFLOP/s vs torch matmul)")

@@ -39,7 +39,7 @@ def _stream_rate(preset: str, pairs: int, workers: int, seed: int) -> float:
 
 def run_synthetic_throughput(*, test_preset: str = "mp3d-like", test_pairs: int = 200,
                              train_presets: tuple[str, ...] = ("mp3d-train", "mp3d-realistic-train"),
-                             train_pairs: int = 1000, workers: int = 2, seed: int = 0) -> dict:
+                             train_pairs: int = 2000, workers: int = 2, seed: int = 0) -> dict:
     """Measure and return {measure: pairs per second} (plus the pinning and CPU count)."""
     report = {"cpus": os.cpu_count()}
     # Parallel streams first, before this process pins itself (its workers inherit the affinity).
@@ -85,7 +85,7 @@ _STAGES = (("room (scene generation)", ("generate_scene",)),
            ("ground truth", ("pair_ground_truth",)))
 
 
-def run_stage_times(preset: str = "mp3d-train", pairs: int = 400, seed: int = 0) -> dict:
+def run_stage_times(preset: str = "mp3d-train", pairs: int = 512, seed: int = 0) -> dict:
     """{stage: ms per pair} of ``pairs`` pairs of ``preset`` generated serially in a process pinned to
     one CPU (after a warm-up room), with "total"; the stages are exclusive and sum to the total.
 

@@ -76,8 +76,9 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
 
 def _logsumexp_into(x: np.ndarray, axis: int, *, guard: bool = True) -> np.ndarray:
     """log(sum(exp(x))) along ``axis`` (kept as a length-1 axis), overwriting ``x`` (a temporary);
-    rows that are all -inf give -inf (call it under ``np.errstate(divide="ignore")``). ``guard=False``: the caller guarantees every maximum along
-    ``axis`` is finite, which skips the guard (the same bytes)."""
+    rows that are all -inf give -inf (call it under ``np.errstate(divide="ignore")``).
+    ``guard=False``: the caller guarantees every maximum along ``axis`` is finite, which skips the
+    guard (the same bytes)."""
     m = np.maximum.reduce(x, axis=axis, keepdims=True)
     if guard:
         m = np.where(np.isfinite(m), m, 0.0)

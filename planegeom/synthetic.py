@@ -354,8 +354,9 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
 
 
 def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]:
-    """The ``pairs_per_room`` pairs of room ``room``: its camera pairs (``_room_pairs``), each observed
-    with its own generators; a ``SinkhornMatcher`` matches the room's pairs in one batch."""
+    """The ``pairs_per_room`` pairs of room ``room``: its camera pairs (``_room_pairs``), the detections
+    and embeddings of each from its own generators, the initial poses and classifier outputs of all of
+    them in one draw; a ``SinkhornMatcher`` matches the room's pairs in one batch."""
     scene, renderer, gts = _room_pairs(preset, seed, room)
     first = room * preset.pairs_per_room
     # The initial poses and the classifier's outputs of the room's pairs are drawn together, from the
@@ -408,7 +409,7 @@ def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt
     det2 = preset.detection.detect(gt_planes[1], _rng(seed, _PAIR, index, _DETECT2))
     labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
     emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, _PAIR, index, _APPEARANCE))
-    # The detections' checked planes with the appearance model's float64 (M, dim) embeddings.
+    # The detected planes with the appearance model's float64 (M, dim) embeddings.
     p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)
     p2 = PlaneSet._trusted(det2.planes.normals, det2.planes.offsets, det2.planes.masks, emb2)
     matches = true_matches(det1.source, det2.source, gt.matches)

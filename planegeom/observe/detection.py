@@ -128,7 +128,7 @@ class Detections:
     @classmethod
     def _trusted(cls, planes: PlaneSet, source: np.ndarray, parent: np.ndarray) -> Detections:
         """Detections the model computed and owns (int64 arrays of matching lengths), made read-only in
-        place, without checks (the synthetic pair loop)."""
+        place, without checks (``detect``'s own outputs)."""
         obj = object.__new__(cls)
         for name, a in (("planes", planes), ("source", source), ("parent", parent)):
             if name != "planes":
@@ -266,7 +266,8 @@ def _fragment_mask(parent: np.ndarray, rng) -> np.ndarray:
     k = rng.integers(ys.size)
     phi = rng.uniform(0.0, 2.0 * np.pi)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    side = (np.arange(x0, x1) - xs[k])[None, :] * np.cos(phi) + (np.arange(y0, y1) - ys[k])[:, None] * np.sin(phi) >= 0
+    dx, dy = (np.arange(x0, x1) - xs[k])[None, :], (np.arange(y0, y1) - ys[k])[:, None]
+    side = dx * np.cos(phi) + dy * np.sin(phi) >= 0
     out = np.zeros_like(parent)
     out[y0:y1, x0:x1] = parent[y0:y1, x0:x1] & side
     return out

@@ -90,6 +90,12 @@ def test_labels_from_detections():
     np.testing.assert_array_equal(lab.group[shown], g.group1[det.parent[shown]])
     assert np.all(lab.instance[~shown] == -1) and np.all(lab.group[~shown] == -1)
     np.testing.assert_array_equal(lab.spurious, det.spurious)
+    # Built without re-checking: the checked constructor accepts the same arrays, and they are read-only.
+    checked = PlaneLabels(lab.instance, lab.group, lab.spurious)
+    for name in ("instance", "group", "spurious"):
+        a = getattr(lab, name)
+        assert a.tobytes() == getattr(checked, name).tobytes() and a.dtype == getattr(checked, name).dtype
+        assert not a.flags.writeable
     with pytest.raises(ValueError, match="instance_ids"):
         PlaneLabels.from_detections(det, g.instance1[:1], g.group1[:1])
     with pytest.raises(ValueError, match="group_ids"):

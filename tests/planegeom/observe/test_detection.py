@@ -248,3 +248,19 @@ def test_detections_validation():
         Detections(ps, np.array([0]), np.array([0]))
     with pytest.raises(ValueError, match="source"):
         Detections(ps, np.array([0.0, 1.0]), np.array([0, 1]))
+
+
+@settings(max_examples=25)
+@given(seeds)
+def test_detect_outputs_pass_the_checked_constructors(seed):
+    # detect builds its outputs without re-checking them; the checked constructors must accept them
+    # unchanged, and they must come back read-only.
+    rng = np.random.default_rng(seed)
+    g = gt_pair(rng)
+    model = DetectionModel(miss_rate=0.2, spurious_rate=3.0, offset_noise_m=0.3, normal_noise_deg=15.0)
+    det = model.detect(g.planes1, rng)
+    checked = Detections(PlaneSet(det.planes.normals, det.planes.offsets, det.planes.masks), det.source, det.parent)
+    _assert_same(det, checked)
+    assert det.source.dtype == det.parent.dtype == np.int64
+    for a in (det.planes.normals, det.planes.offsets, det.source, det.parent):
+        assert not a.flags.writeable
