@@ -97,6 +97,27 @@ def test_same_seed_same_bytes_serial_or_parallel(tmp_path):
     assert other.gt.pose.R.tobytes() != serial[0].gt.pose.R.tobytes()
 
 
+def test_rooms_observed_together_give_the_same_bytes_serial_parallel_or_from_any_start(tmp_path):
+    # Training streams observe a room's pairs together (one initial-pose draw, one batched Sinkhorn):
+    # a pair must still be the same bytes whichever chunk or start index produced it.
+    name = "scannet-realistic-train"
+    assert get_preset(name).pairs_per_room == 16
+    serial = generate(name, 18, seed=4)          # a whole room and two pairs of the next
+    parallel = generate(name, 18, seed=4, workers=2)
+    late = generate(name, 2, seed=4, start=15)   # the last pair of room 0, the second of room 1
+    meta = preset_meta(get_preset(name), 4, 18)
+    files = []
+    for k, items in enumerate((serial, parallel, serial[15:17], late)):
+        files.append(tmp_path / f"{k}.npz")
+        save_dataset(files[-1], items, meta)
+    z = [np.load(f) for f in files]
+    for a, b in ((z[0], z[1]), (z[2], z[3])):
+        assert a.files == b.files
+        for key in a.files:
+            assert a[key].tobytes() == b[key].tobytes(), key
+    assert len({it.problem.initial.t.tobytes() for it in serial}) == 18   # one draw per pair, not per room
+
+
 def test_file_round_trip(tmp_path, realistic_items):
     path = tmp_path / "set.npz"
     save_dataset(path, realistic_items, preset_meta(get_preset("mp3d-realistic"), 3, 4))
