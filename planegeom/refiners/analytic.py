@@ -95,21 +95,22 @@ class UprightClosedFormRefiner(ClosedFormRefiner):
 @dataclass(frozen=True)
 class Ransac3plOptions(RansacOptions):
     """``RansacOptions`` with the refiner's inlier thresholds, chosen by ``planegeom tune`` on 300 pairs
-    of ``mp3d-realistic-train`` (seed 1): 45° and 0.8 m (wide: with about half of the matches wrong
-    and 5° / 0.1 m plane noise, a wide consensus beats a strict one there)."""
+    of ``mp3d-realistic-train`` (seed 1): 20° and 0.8 m (8.24°, 0.754 m there, against 8.24°, 0.779 m
+    at 45° and 0.8 m)."""
 
-    angle_threshold_deg: float = 45.0
+    angle_threshold_deg: float = 20.0
     offset_threshold_m: float = 0.8
 
 
 @dataclass(frozen=True)
 class Ransac2plOptions(Ransac3plOptions):
     """``Ransac3plOptions`` with minimal sets of two correspondences; its thresholds, chosen by the same
-    command, are 30° and 1.5 m (8.03°, 0.865 m there, against 8.73°, 0.853 m at 30° and 0.8 m)."""
+    command, are 20° and 0.3 m (9.21°, 0.691 m there, against 7.87°, 0.784 m at 30° and 1.5 m: the
+    tuning score weighs each error by the initial pose's)."""
 
     sample_size: int = 2
-    angle_threshold_deg: float = 30.0
-    offset_threshold_m: float = 1.5
+    angle_threshold_deg: float = 20.0
+    offset_threshold_m: float = 0.3
 
 
 class _RansacRefiner(Refiner):
@@ -152,11 +153,11 @@ class OnePlaneRefinerOptions:
     """Scorer widths of the analytic one-plane refiners (see ``SoftInlierScorer``): rot_scale in
     unit-normal distance, trans_scale in metres, temperature of the score softmax (Avg and Min-Cost
     ignore the scorer). Defaults chosen by ``planegeom tune`` on 300 pairs of ``mp3d-realistic-train``
-    (seed 1) for the Soft fusion: 0.4, 0.5 m, 0.5; Max-Score has its own (``MaxScoreRefinerOptions``)."""
+    (seed 1) for the Soft fusion: 0.2, 0.5 m, 1.0; Max-Score has its own (``MaxScoreRefinerOptions``)."""
 
-    rot_scale: float = 0.4
+    rot_scale: float = 0.2
     trans_scale: float = 0.5
-    temperature: float = 0.5
+    temperature: float = 1.0
     upright_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self):
