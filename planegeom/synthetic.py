@@ -25,8 +25,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from multiprocessing import shared_memory
 
 import numpy as np
 
@@ -438,6 +440,40 @@ def _generate_chunk(args) -> list[PairItem]:
     return [generate_pair(preset, seed, i, cache=cache) for i in indices]
 
 
+def _generate_block(args) -> tuple[str, int]:
+    """``_generate_chunk`` in a worker process, its items pickled into a new POSIX shared-memory block
+    (it outlives the worker's handle until the parent unlinks it): (block name, size in bytes).
+    Through the pool's pipe the parent would spend about twice the CPU time per pair receiving them
+    (about 75 kB each), which caps how many workers one parent can keep busy."""
+    data = pickle.dumps(_generate_chunk(args), protocol=pickle.HIGHEST_PROTOCOL)
+    block = shared_memory.SharedMemory(create=True, size=max(len(data), 1))
+    block.buf[:len(data)] = data
+    block.close()
+    return block.name, len(data)
+
+
+def _take_block(handle: tuple[str, int], *, load: bool = True) -> list[PairItem] | None:
+    """The items of a ``_generate_block`` result (None when not ``load``), in the parent; the block is
+    freed."""
+    name, size = handle
+    block = shared_memory.SharedMemory(name=name)
+    try:
+        return pickle.loads(block.buf[:size]) if load else None
+    finally:
+        block.close()
+        block.unlink()
+
+
+def _chunks(start: int, stop: int | None, step: int) -> Iterator[range]:
+    """Consecutive index ranges from ``start`` (to ``stop``, or without end) split at multiples of
+    ``step`` (room boundaries), so that no chunk makes a room's pairs twice."""
+    lo = start
+    while stop is None or lo < stop:
+        hi = (lo // step + 1) * step
+        yield range(lo, hi if stop is None else min(hi, stop))
+        lo = hi
+
+
 def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: int = 1, progress: bool = False,
              start: int = 0) -> list[PairItem]:
     """Pairs ``start .. start + n - 1`` of the set (preset, seed); ``workers`` > 1 uses processes
@@ -449,10 +485,7 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
         _checks.integer(v, name, minimum=low)
     from tqdm import tqdm
 
-    indices = list(range(start, start + n))
-    # Chunks follow room boundaries so that a worker reuses each room it draws.
-    step = max(preset.pairs_per_room, 8)
-    chunks = [indices[k:k + step] for k in range(0, n, step)]
+    chunks = [list(c) for c in _chunks(start, start + n, max(preset.pairs_per_room, 8))]
     bar = tqdm(total=n, desc=f"generate {preset.name}", unit="pair", disable=not progress, leave=False)
     out: list[PairItem] = []
     try:
@@ -464,8 +497,11 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
         else:
             import multiprocessing as mp
 
+            # An error stops the pool; blocks already made are then freed by multiprocessing's resource
+            # tracker when the interpreter exits.
             with mp.get_context("spawn").Pool(workers) as pool:
-                for items in pool.imap(_generate_chunk, [(preset, seed, c) for c in chunks]):
+                for handle in pool.imap(_generate_block, [(preset, seed, c) for c in chunks]):
+                    items = _take_block(handle)
                     out.extend(items)
                     bar.update(len(items))
     finally:
@@ -476,9 +512,11 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
 def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, workers: int = 1) -> Iterator[PairItem]:
     """An endless stream of pairs ``start, start + 1, ...`` of (preset, seed), for training; with
     ``workers`` > 1 the pairs are made by processes, in chunks of whole rooms, and arrive in order
-    (the same items as serially)."""
+    (the same items as serially). Closing a parallel stream waits for the chunks in flight (about a
+    second) and frees their shared-memory blocks (``_generate_block``)."""
     preset = get_preset(preset) if isinstance(preset, str) else preset
     _checks.integer(workers, "workers", minimum=1)
+    _checks.integer(start, "start", minimum=0)
     if workers == 1:
         cache = _RoomCache()
         i = start
@@ -486,19 +524,24 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
             yield generate_pair(preset, seed, i, cache=cache)
             i += 1
     import collections
-    import itertools
     import multiprocessing as mp
 
-    step = max(preset.pairs_per_room, 8)
-    starts = itertools.count(start, step)
+    chunks = _chunks(start, None, max(preset.pairs_per_room, 8))
     with mp.get_context("spawn").Pool(workers) as pool:
+
+        def submit():
+            return pool.apply_async(_generate_block, ((preset, seed, list(next(chunks))),))
+
         # A bounded window of chunks in flight (Pool.imap would drain the endless iterator): deep enough
         # that a slow room does not leave the other workers idle, shallow with 640 x 480 images.
-        depth = (2 if preset.rgb else 8) * workers
-        window = collections.deque(pool.apply_async(_generate_chunk, ((preset, seed, list(range(k, k + step))),))
-                                   for k in itertools.islice(starts, depth))
-        while True:
-            items = window.popleft().get()
-            k = next(starts)
-            window.append(pool.apply_async(_generate_chunk, ((preset, seed, list(range(k, k + step))),)))
-            yield from items
+        window = collections.deque(submit() for _ in range((2 if preset.rgb else 8) * workers))
+        try:
+            while True:
+                items = _take_block(window.popleft().get())
+                window.append(submit())
+                yield from items
+        finally:
+            for pending in window:
+                pending.wait()
+                if pending.successful():
+                    _take_block(pending.get(), load=False)

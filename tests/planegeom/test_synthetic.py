@@ -1,6 +1,7 @@
 """The synthetic benchmark: exact ground truth, determinism (serial and parallel), presets, the file format."""
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -155,6 +156,32 @@ def test_stream_continues_the_set_serial_or_parallel():
     par.close()
     assert [it.gt.pose.t.tobytes() for it in items] == [it.gt.pose.t.tobytes() for it in first]
     assert first[0].problem.planes1.masks.shape[1:] == (24, 32)  # training streams: coarse masks
+
+
+def _shared_blocks() -> set[str]:
+    return set(os.listdir("/dev/shm"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to list shared-memory blocks in")
+def test_parallel_generation_leaves_no_shared_memory_blocks():
+    # Workers hand their chunks over in shared-memory blocks; the parent frees every one, also the
+    # chunks still in flight when a stream is closed after its first pair.
+    before = _shared_blocks()
+    s = stream("scannet-train", seed=3, workers=2)
+    first = next(s)
+    s.close()
+    assert generate("scannet-train", 1, seed=3, workers=2)[0].gt.pose.t.tobytes() == first.gt.pose.t.tobytes()
+    assert _shared_blocks() - before == set()
+
+
+def test_chunks_split_at_room_boundaries():
+    from planegeom.synthetic import _chunks
+
+    assert [list(c) for c in _chunks(5, 20, 8)] == [[5, 6, 7], list(range(8, 16)), [16, 17, 18, 19]]
+    assert [list(c) for c in _chunks(0, 8, 8)] == [list(range(8))]
+    assert list(_chunks(3, 3, 8)) == []
+    endless = _chunks(30, None, 16)
+    assert [next(endless) for _ in range(2)] == [range(30, 32), range(32, 48)]
 
 
 def _screen_everything(preset, scene, renderer, w1, w2, keep_draw, attempt, A, want):
