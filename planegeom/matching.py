@@ -74,14 +74,14 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
     return -lam_n * angle - lam_d * offset
 
 
-def _logsumexp_into(x: np.ndarray, axis: int, *, guard: bool = True) -> np.ndarray:
-    """log(sum(exp(x))) along ``axis`` (kept as a length-1 axis), overwriting ``x`` (a temporary);
-    rows that are all -inf give -inf (call it under ``np.errstate(divide="ignore")``).
-    ``guard=False``: the caller guarantees every maximum along ``axis`` is finite, which skips the
-    guard (the same bytes)."""
+def _logsumexp_into(x: np.ndarray, axis: int) -> np.ndarray:
+    """log(sum(exp(x))) along ``axis`` (kept as a length-1 axis), overwriting ``x`` (a temporary).
+
+    A row whose maximum is -inf gives NaN: only ``sinkhorn``'s padding rows can, and it masks them
+    right after (call it under ``np.errstate(invalid="ignore")``). Every other row has a finite entry
+    (its dustbin), so no guard on the maximum is needed.
+    """
     m = np.maximum.reduce(x, axis=axis, keepdims=True)
-    if guard:
-        m = np.where(np.isfinite(m), m, 0.0)
     np.subtract(x, m, out=x)
     np.exp(x, out=x)
     s = np.add.reduce(x, axis=axis, keepdims=True)
@@ -157,13 +157,13 @@ def _potentials(Z, log_mu, log_nu, finite_mu, finite_nu, dense: bool, iters: int
             return out_u, out_v
     v = np.zeros(log_nu.shape)
     rows, cols = np.empty_like(Z), np.empty_like(Z)     # reused log-sum-exp buffers
-    # -inf - (-inf) and log(0) on padding rows, discarded by np.where
+    # -inf - (-inf) on padding rows and log(0) on empty sets, discarded by np.where
     with np.errstate(invalid="ignore", divide="ignore"):
         for _ in range(iters):
-            u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1, guard=not dense)[..., 0]
+            u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1)[..., 0]
             if not dense:
                 u = np.where(finite_mu, u, -np.inf)
-            v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2, guard=not dense)[..., 0, :]
+            v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2)[..., 0, :]
             if not dense:
                 v_next = np.where(finite_nu, v_next, -np.inf)
             if not batched:

@@ -174,17 +174,19 @@ class _KeyedCodes:
     from the others (a code uses about D / 4 counter steps of the low word)."""
 
     def __init__(self, key: np.ndarray, dim: int):
-        self._key, self._dim = key, dim
+        self._dim = dim
         self._bits = np.random.Philox(key=key)
         self._gen = np.random.Generator(self._bits)
+        # A fresh Philox state at counter (0, 0, id, stream): the setter copies it, so one dict serves.
+        self._counter = np.zeros(4, dtype=np.uint64)
+        self._state = {"bit_generator": "Philox", "state": {"counter": self._counter, "key": key},
+                       "buffer": np.zeros(4, dtype=np.uint64), "buffer_pos": 4, "has_uint32": 0, "uinteger": 0}
 
     def codes(self, stream: int, ids: np.ndarray) -> np.ndarray:
         out = np.empty((ids.size, self._dim))
+        self._counter[3] = stream
         for r, ident in enumerate(ids.tolist()):
-            self._bits.state = {
-                "bit_generator": "Philox",
-                "state": {"counter": np.array([0, 0, ident, stream], dtype=np.uint64), "key": self._key},
-                "buffer": np.zeros(4, dtype=np.uint64), "buffer_pos": 4, "has_uint32": 0, "uinteger": 0,
-            }
-            out[r] = self._gen.standard_normal(self._dim)
+            self._counter[2] = ident
+            self._bits.state = self._state
+            self._gen.standard_normal(out=out[r])
         return out / np.sqrt(self._dim)
