@@ -236,3 +236,15 @@ def correspondences(valid=None, **planes):
                 arr = np.where(v, arr, PLANE_FILL["offset"])
             out[name] = positive(arr, name)
     return out, v
+
+
+def unchecked(cls, **fields):
+    """An instance of the frozen dataclass ``cls`` from fields the library computed and owns, skipping
+    its ``__post_init__`` checks (the synthetic pair loop): every field must be given, and arrays are
+    made read-only in place, without copies."""
+    obj = object.__new__(cls)
+    for name, value in fields.items():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+        object.__setattr__(obj, name, value)
+    return obj

@@ -63,12 +63,7 @@ class PlaneSet:
                  embeddings: np.ndarray | None = None) -> "PlaneSet":
         """A PlaneSet of float64 arrays the library computed and owns (unit normals, positive offsets,
         matching shapes), made read-only in place: no checks, no copies (the synthetic pair loop)."""
-        obj = object.__new__(cls)
-        for name, a in (("normals", normals), ("offsets", offsets), ("masks", masks), ("embeddings", embeddings)):
-            if a is not None:
-                a.flags.writeable = False
-            object.__setattr__(obj, name, a)
-        return obj
+        return _checks.unchecked(cls, normals=normals, offsets=offsets, masks=masks, embeddings=embeddings)
 
     def __len__(self) -> int:
         """Number of planes M."""

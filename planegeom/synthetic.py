@@ -367,8 +367,8 @@ def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]
     init = preset.initial.sample(poses, _rng(seed, _PAIR, first, _INITIAL))
     cls = init if isinstance(preset.initial, TemplateInit) else \
         preset.classifier.sample(poses, _rng(seed, _PAIR, first, _CLASSIFIER))
-    seen = [_observe(preset, seed, first + k, scene, renderer, gt, Pose._unchecked(init.pose.R[k], init.pose.t[k]),
-                     tuple(p[k] for p in cls.template_probs)) for k, gt in enumerate(gts)]
+    seen = [_observe(preset, seed, first + k, scene, renderer, gt, init.pose[k], tuple(p[k] for p in cls.template_probs))
+            for k, gt in enumerate(gts)]
     if isinstance(preset.matcher, SinkhornMatcher):
         candidates = preset.matcher.match_many([(o.planes1, o.planes2, o.initial) for o in seen])
     else:
@@ -464,9 +464,14 @@ def _take_block(handle: tuple[str, int], *, load: bool = True) -> list[PairItem]
         block.unlink()
 
 
+def _chunk_step(preset: SyntheticPreset) -> int:
+    """Pairs per worker chunk: whole rooms, at least 8 pairs."""
+    return preset.pairs_per_room * -(-8 // preset.pairs_per_room)
+
+
 def _chunks(start: int, stop: int | None, step: int) -> Iterator[range]:
     """Consecutive index ranges from ``start`` (to ``stop``, or without end) split at multiples of
-    ``step`` (room boundaries), so that no chunk makes a room's pairs twice."""
+    ``step`` (a ``_chunk_step``, so at room boundaries): no chunk makes a room's pairs twice."""
     lo = start
     while stop is None or lo < stop:
         hi = (lo // step + 1) * step
@@ -485,7 +490,7 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
         _checks.integer(v, name, minimum=low)
     from tqdm import tqdm
 
-    chunks = [list(c) for c in _chunks(start, start + n, max(preset.pairs_per_room, 8))]
+    chunks = [list(c) for c in _chunks(start, start + n, _chunk_step(preset))]
     bar = tqdm(total=n, desc=f"generate {preset.name}", unit="pair", disable=not progress, leave=False)
     out: list[PairItem] = []
     try:
@@ -526,7 +531,7 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
     import collections
     import multiprocessing as mp
 
-    chunks = _chunks(start, None, max(preset.pairs_per_room, 8))
+    chunks = _chunks(start, None, _chunk_step(preset))
     with mp.get_context("spawn").Pool(workers) as pool:
 
         def submit():

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import _checks
 from . import _knobs
 from .detection import Detections
 
@@ -86,11 +87,7 @@ class PlaneLabels:
         instance = np.where(shown, inst[np.where(shown, parent, 0)] if inst.size else -1, -1).astype(np.int64)
         group = np.where(shown, grp[np.where(shown, parent, 0)] if grp.size else -1, -1).astype(np.int64)
         # -1 exactly for random planes (parent -1, so spurious) in both: the invariants hold by construction.
-        obj = object.__new__(cls)
-        for name, a in (("instance", instance), ("group", group), ("spurious", detections.spurious)):
-            a.flags.writeable = False
-            object.__setattr__(obj, name, a)
-        return obj
+        return _checks.unchecked(cls, instance=instance, group=group, spurious=detections.spurious)
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import _checks
 from ..planes import PlaneSet
 from . import _knobs
 
@@ -124,17 +125,6 @@ class Detections:
             raise ValueError("parent: must equal source for every true detection (source >= 0)")
         if np.unique(self.source[true]).size != int(true.sum()):
             raise ValueError("source: a GT plane can give at most one true detection")
-
-    @classmethod
-    def _trusted(cls, planes: PlaneSet, source: np.ndarray, parent: np.ndarray) -> Detections:
-        """Detections the model computed and owns (int64 arrays of matching lengths), made read-only in
-        place, without checks (``detect``'s own outputs)."""
-        obj = object.__new__(cls)
-        for name, a in (("planes", planes), ("source", source), ("parent", parent)):
-            if name != "planes":
-                a.flags.writeable = False
-            object.__setattr__(obj, name, a)
-        return obj
 
     def __len__(self) -> int:
         return len(self.planes)
@@ -247,7 +237,8 @@ class DetectionModel:
             masks = masks[order]
         # Unit normals (perturbed unit normals, renormalised), offsets >= min_offset_m > 0, indices by
         # construction: the outputs need no second check.
-        return Detections._trusted(PlaneSet._trusted(normals[order], offsets[order], masks), source[order], parent[order])
+        return _checks.unchecked(Detections, planes=PlaneSet._trusted(normals[order], offsets[order], masks),
+                                 source=source[order], parent=parent[order])
 
     def _random_planes(self, k: int, rng) -> tuple[np.ndarray, np.ndarray]:
         if k == 0:

@@ -175,8 +175,10 @@ def test_parallel_generation_leaves_no_shared_memory_blocks():
 
 
 def test_chunks_split_at_room_boundaries():
-    from planegeom.synthetic import _chunks
+    from planegeom.synthetic import _chunk_step, _chunks
 
+    # A chunk holds whole rooms (at least 8 pairs), so room boundaries are multiples of its step.
+    assert [_chunk_step(get_preset("mp3d-like").replace(pairs_per_room=k)) for k in (1, 3, 8, 32)] == [8, 9, 8, 32]
     assert [list(c) for c in _chunks(5, 20, 8)] == [[5, 6, 7], list(range(8, 16)), [16, 17, 18, 19]]
     assert [list(c) for c in _chunks(0, 8, 8)] == [list(range(8))]
     assert list(_chunks(3, 3, 8)) == []
