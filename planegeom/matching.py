@@ -1,4 +1,4 @@
-"""Plane matching: the geometric affinity under a pose, log-domain Sinkhorn with a dustbin, mutual matches.
+"""Plane matching: the geometric affinity under a pose, Sinkhorn with a dustbin, mutual matches.
 
 Paper Sec. 3.2: ``S = S_e + S_g`` with the appearance affinity S_e and the geometric affinity
 S_g of Eq. (4) ``eq:geo_score``; the Sinkhorn algorithm turns S into a soft assignment, and a pair is
@@ -74,6 +74,12 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
     return -lam_n * angle - lam_d * offset
 
 
+#: The widest span of one problem's finite scores (max - min) that Sinkhorn iterates in the exp
+#: domain: exp(Z - max Z) then stays above e^-200, far from underflow, and the scalings within
+#: e^(+-400) of 1, far from overflow. A batch with a wider problem iterates in the log domain.
+EXP_DOMAIN_SPAN = 200.0
+
+
 def _logsumexp_into(x: np.ndarray, axis: int) -> np.ndarray:
     """log(sum(exp(x))) along ``axis`` (kept as a length-1 axis), overwriting ``x`` (a temporary).
 
@@ -91,14 +97,21 @@ def _logsumexp_into(x: np.ndarray, axis: int) -> np.ndarray:
 
 
 def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=None) -> np.ndarray:
-    """Log-domain Sinkhorn optimal transport with a dustbin row and column (SuperGlue / NOPE-SAC).
+    """Sinkhorn optimal transport with a dustbin row and column (SuperGlue / NOPE-SAC), in log form.
 
     scores: (..., K1, K2) affinities S; dustbin: scalar or (...) array, the score alpha that fills the
     extra row and column, corner included; row_valid (..., K1) and col_valid (..., K2): optional
     bool masks of real planes (padding is excluded and gets -inf).
     With n1, n2 the valid counts and ``norm = -log(n1 + n2)``, the marginals are
     ``log mu = [norm] * n1 + [log n2 + norm]`` and ``log nu = [norm] * n2 + [log n1 + norm]``;
-    ``iters`` alternating updates start from zero potentials.
+    ``iters`` alternating updates of the log potentials, ``u = log mu - logsumexp_j(Z + v)`` then
+    ``v = log nu - logsumexp_i(Z + u)``, start from v = 0 (the official log-domain iteration).
+
+    The same iterates are computed as scalings ``a = mu / (E b)``, ``b = nu / (E^T a)`` of the kernel
+    ``E = exp(Z - max Z)`` (u = log a - max Z, v = log b; about 1e-14 from the log-domain arithmetic),
+    which needs no exp per iteration, whenever every problem's scores span at most
+    ``EXP_DOMAIN_SPAN``; otherwise in the log domain. A problem stops once its v repeats exactly (every
+    later iteration would repeat it).
 
     Returns log P = Z + u + v - norm, shape (..., K1 + 1, K2 + 1); exp(log P) is approximately a
     soft assignment whose real rows and columns sum to 1. A set with no valid plane on either side
@@ -133,57 +146,77 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
         log_mu[..., K1] = np.log(n2) + norm
         log_nu = np.where(cv_ext, norm[..., None], -np.inf)
         log_nu[..., K2] = np.log(n1) + norm
-    finite_mu, finite_nu = np.isfinite(log_mu), np.isfinite(log_nu)
-    dense = bool(finite_mu.all() and finite_nu.all())   # no padding: every row and column takes part
-    flat = (() if lead == () else (-1,))   # one problem, or the batch flattened
-    u, v = _potentials(*(a.reshape(flat + a.shape[-k:]) for a, k in ((Z, 2), (log_mu, 1), (log_nu, 1),
-                                                                     (finite_mu, 1), (finite_nu, 1))), dense, iters)
+    B = int(np.prod(lead))
+    Zb, log_mu_b, log_nu_b = Z.reshape(B, K1 + 1, K2 + 1), log_mu.reshape(B, K1 + 1), log_nu.reshape(B, K2 + 1)
+    top = Zb.max(axis=(-2, -1))            # finite: the dustbin corner is always inside
+    span = top - np.where(inside.reshape(Zb.shape), Zb, np.inf).min(axis=(-2, -1))
+    if B and span.max() <= EXP_DOMAIN_SPAN:
+        u, v = _exp_domain_potentials(Zb, top, log_mu_b, log_nu_b, iters)
+    else:
+        u, v = _log_domain_potentials(Zb, log_mu_b, log_nu_b, iters)
     u, v = u.reshape(lead + (K1 + 1,)), v.reshape(lead + (K2 + 1,))
     return Z + u[..., :, None] + v[..., None, :] - norm[..., None, None]
 
 
-def _potentials(Z, log_mu, log_nu, finite_mu, finite_nu, dense: bool, iters: int):
-    """Sinkhorn potentials u (..., K1 + 1) and v (..., K2 + 1) of one problem Z (K1 + 1, K2 + 1) or a
-    batch (B, K1 + 1, K2 + 1) after ``iters`` alternating updates from v = 0.
+def _until_repeat(step, v: np.ndarray, state: tuple, iters: int) -> tuple[np.ndarray, np.ndarray]:
+    """Iterate ``u, v_next = step(v, *state)`` on a batch (B, ...) for ``iters`` iterations; returns the
+    last (u, v) of each problem.
 
     u depends on v alone, so once a problem's v repeats exactly every later iteration repeats too: the
-    problem stops there (the same bytes as running all ``iters``); in a batch the others go on, each
-    computed as it would be with every problem present.
+    problem stops there (the same bytes as running all ``iters``) and leaves the batch; ``state`` holds
+    the per-problem arrays (B, ...) of ``step``, compacted with it. Every operation of ``step`` must act
+    on each problem alone, so a problem's iterates do not depend on the others.
     """
-    batched = Z.ndim == 3
-    if batched:
-        out_u, out_v, active = np.empty(log_mu.shape), np.empty(log_nu.shape), np.arange(len(Z))
-        if not len(Z):
-            return out_u, out_v
-    v = np.zeros(log_nu.shape)
-    rows, cols = np.empty_like(Z), np.empty_like(Z)     # reused log-sum-exp buffers
-    # -inf - (-inf) on padding rows and log(0) on empty sets, discarded by np.where
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for _ in range(iters):
-            u = log_mu - _logsumexp_into(np.add(Z, v[..., None, :], out=rows), -1)[..., 0]
-            if not dense:
-                u = np.where(finite_mu, u, -np.inf)
-            v_next = log_nu - _logsumexp_into(np.add(Z, u[..., :, None], out=cols), -2)[..., 0, :]
-            if not dense:
-                v_next = np.where(finite_nu, v_next, -np.inf)
-            if not batched:
-                if (v_next == v).all():
-                    return u, v
-            else:
-                done = np.logical_and.reduce(v_next == v, axis=-1)
-                if done.any():
-                    out_u[active[done]], out_v[active[done]] = u[done], v[done]
-                    keep = ~done
-                    if not keep.any():
-                        return out_u, out_v
-                    active, Z, u, v_next = active[keep], Z[keep], u[keep], v_next[keep]
-                    log_mu, log_nu, finite_mu, finite_nu = log_mu[keep], log_nu[keep], finite_mu[keep], finite_nu[keep]
-                    rows, cols = rows[: len(active)], cols[: len(active)]
-            v = v_next
-    if not batched:
-        return u, v
+    active = np.arange(len(v))
+    out_u = out_v = None
+    for _ in range(iters):
+        u, v_next = step(v, *state)
+        if out_u is None:
+            out_u, out_v = np.empty_like(u), np.empty_like(v)
+        done = np.logical_and.reduce(v_next == v, axis=-1)
+        if done.any():
+            out_u[active[done]], out_v[active[done]] = u[done], v[done]
+            keep = ~done
+            if not keep.any():
+                return out_u, out_v
+            active, u, v_next, state = active[keep], u[keep], v_next[keep], tuple(a[keep] for a in state)
+        v = v_next
     out_u[active], out_v[active] = u, v
     return out_u, out_v
+
+
+def _log_domain_potentials(Z, log_mu, log_nu, iters):
+    """Log potentials u (B, K1 + 1) and v (B, K2 + 1) of the batch Z (B, K1 + 1, K2 + 1) by the
+    log-domain updates; padding (log mu or log nu = -inf) gets -inf."""
+    if not len(Z):
+        return np.empty(log_mu.shape), np.empty(log_nu.shape)
+
+    def step(v, Z, log_mu, log_nu):
+        # -inf - (-inf) on padding rows and log(0) on empty sets, discarded by np.where
+        u = np.where(log_mu > -np.inf, log_mu - _logsumexp_into(Z + v[:, None, :], -1)[..., 0], -np.inf)
+        v_next = log_nu - _logsumexp_into(Z + u[:, :, None], -2)[:, 0, :]
+        return u, np.where(log_nu > -np.inf, v_next, -np.inf)
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _until_repeat(step, np.zeros(log_nu.shape), (Z, log_mu, log_nu), iters)
+
+
+def _exp_domain_potentials(Z, top, log_mu, log_nu, iters):
+    """Log potentials as ``_log_domain_potentials``, iterated as scalings of E = exp(Z - top) (top
+    (B,) the largest score of each problem; padding has E = 0 and mu or nu = 0, hence a or b = 0)."""
+    E = np.exp(Z - top[:, None, None])
+    ET = np.ascontiguousarray(np.swapaxes(E, -1, -2))
+    mu, nu = np.exp(log_mu), np.exp(log_nu)
+
+    def step(b, E, ET, mu, nu):
+        # einsum's own loops, not BLAS: the sums, hence the bytes, do not depend on the BLAS build
+        a = np.divide(mu, np.einsum("bij,bj->bi", E, b), out=np.zeros_like(mu), where=mu > 0)
+        return a, np.divide(nu, np.einsum("bij,bj->bi", ET, a), out=np.zeros_like(nu), where=nu > 0)
+
+    a, b = _until_repeat(step, np.ones(nu.shape), (E, ET, mu, nu), iters)
+    with np.errstate(divide="ignore"):
+        return np.log(a) - top[:, None], np.log(b)
+
 
 def mutual_matches(log_assignment, threshold: float = 0.2) -> np.ndarray:
     """Matches from a Sinkhorn output: mutual maxima of the inner block above a threshold.

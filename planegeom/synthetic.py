@@ -45,8 +45,8 @@ from .observe import (
     RegressionInit,
     SinkhornMatcher,
     TemplateInit,
-    true_matches,
 )
+from .observe.matching import _true_matches
 from .planes import PlaneSet
 from .pose import Pose
 from .problem import MP3D_K, PairProblem
@@ -373,9 +373,11 @@ def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]
         candidates = preset.matcher.match_many([(o.planes1, o.planes2, o.initial) for o in seen])
     else:
         candidates = [o.candidates for o in seen]
-    return [PairItem(PairProblem(o.planes1, o.planes2, c.matches, o.initial, MP3D_K, image1=o.images[0],
-                                 image2=o.images[1], match_scores=c.scores, template_probs=o.template_probs,
-                                 template_set=preset.cameras.templates), o.gt)
+    K = MP3D_K.copy()   # one read-only copy per room
+    return [PairItem(_checks.unchecked(PairProblem, planes1=o.planes1, planes2=o.planes2, matches=c.matches,
+                                       initial=o.initial, K=K, image1=o.images[0], image2=o.images[1],
+                                       match_scores=c.scores, template_probs=o.template_probs,
+                                       template_set=preset.cameras.templates), o.gt)
             for o, c in zip(seen, candidates)]
 
 
@@ -414,7 +416,7 @@ def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt
     # The detected planes with the appearance model's float64 (M, dim) embeddings.
     p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)
     p2 = PlaneSet._trusted(det2.planes.normals, det2.planes.offsets, det2.planes.masks, emb2)
-    matches = true_matches(det1.source, det2.source, gt.matches)
+    matches = _true_matches(det1.source, det2.source, gt.matches)   # the detector's own sources: no checks
     cand = None
     if preset.matcher == "oracle":   # ``oracle_matches``: the true matches, score 1
         cand = CandidateMatches(matches, np.ones(matches.shape[0]))

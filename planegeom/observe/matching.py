@@ -284,9 +284,15 @@ class SinkhornMatcher:
             S += geometric_affinity(n1, d1, n2, d2, R, t, normal_weight=self.normal_weight,
                                     offset_weight=self.offset_weight)
         log_p = sinkhorn(S, self.dustbin, self.iters, row_valid=rv, col_valid=cv)
-        for k, b in enumerate(full):
-            m1, m2 = sizes[b]
-            out[b] = self._candidates(log_p[k][np.ix_(np.r_[:m1, K1], np.r_[:m2, K2])])
+        # Padding entries of log P are -inf: they never win a row or column of a real plane, nor pass the
+        # threshold, so the batch's mutual maxima are each pair's own.
+        k, i, j = np.nonzero(mutual_matches(log_p, self.threshold))
+        scores = np.clip(np.exp(log_p[k, i, j]), 0.0, 1.0)
+        bounds = np.searchsorted(k, np.arange(B + 1))
+        for kk, b in enumerate(full):
+            lo, hi = bounds[kk], bounds[kk + 1]
+            out[b] = _checks.unchecked(CandidateMatches, matches=np.stack([i[lo:hi], j[lo:hi]], axis=1),
+                                       scores=scores[lo:hi])
         return out
 
     def _candidates(self, log_p: np.ndarray) -> CandidateMatches:

@@ -5,9 +5,10 @@ import warnings
 import numpy as np
 import pytest
 from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.special import logsumexp
 
-from planegeom.matching import assignment_pairs, geometric_affinity, geometric_distances, mutual_matches, sinkhorn
+from planegeom.matching import EXP_DOMAIN_SPAN, assignment_pairs, geometric_affinity, geometric_distances, mutual_matches, sinkhorn
 from tests.strategies import exact_correspondences, offsets, rng_of, rotations, seeds, translations, unit_vectors
 
 I3 = np.eye(3)
@@ -170,16 +171,58 @@ def _lse_like_sinkhorn(x, axis):
     return np.squeeze(np.log(np.sum(np.exp(x - m), axis=axis, keepdims=True)) + m, axis=axis)
 
 
+def _reference_fixed_count(S, alpha, iters, domain):
+    """``sinkhorn``'s own arithmetic on a dense batch (B, K1, K2), in the "exp" or the "log" domain, for
+    exactly ``iters`` iterations (to compare bytes)."""
+    B, K1, K2 = S.shape
+    Z = np.full((B, K1 + 1, K2 + 1), float(alpha))
+    Z[:, :K1, :K2] = S
+    norm = -np.log(K1 + K2)
+    log_mu = np.append(np.full(K1, norm), np.log(K2) + norm)
+    log_nu = np.append(np.full(K2, norm), np.log(K1) + norm)
+    if domain == "log":
+        v = np.zeros((B, K2 + 1))
+        for _ in range(iters):
+            u = log_mu - _lse_like_sinkhorn(Z + v[:, None, :], -1)
+            v = log_nu - _lse_like_sinkhorn(Z + u[:, :, None], -2)
+    else:
+        top = Z.max(axis=(1, 2))
+        E = np.exp(Z - top[:, None, None])
+        ET = np.ascontiguousarray(np.swapaxes(E, 1, 2))
+        mu, nu, b = np.exp(log_mu), np.exp(log_nu), np.ones((B, K2 + 1))
+        for _ in range(iters):
+            a = mu / np.einsum("bij,bj->bi", E, b)
+            b = nu / np.einsum("bij,bj->bi", ET, a)
+        u, v = np.log(a) - top[:, None], np.log(b)
+    return Z + u[:, :, None] + v[:, None, :] - norm
+
+
 @settings(max_examples=20)
-@given(seeds)
-def test_sinkhorn_early_stop_gives_the_same_bytes(seed):
+@given(seeds, st.sampled_from([("exp", 4.0), ("log", 60.0)]))
+def test_sinkhorn_early_stop_gives_the_same_bytes(seed, domain_scale):
     # sinkhorn stops once the potentials repeat exactly; the result must equal all iterations' bytes.
+    # Scores 4 N(0, 1) span less than EXP_DOMAIN_SPAN (the exp domain), 60 N(0, 1) more (the log domain).
+    domain, scale = domain_scale
     rng = rng_of(seed)
-    K1, K2 = int(rng.integers(1, 16)), int(rng.integers(1, 16))
-    S, alpha = 4.0 * rng.standard_normal((K1, K2)) - 3.0, rng.uniform(-3.0, 1.0)
+    K1, K2 = int(rng.integers(2, 16)), int(rng.integers(2, 16))
+    S, alpha = scale * rng.standard_normal((K1, K2)) - 3.0, rng.uniform(-3.0, 1.0)
+    assert (np.ptp(np.append(S, alpha)) > EXP_DOMAIN_SPAN) == (domain == "log")
     for iters in (3, 200):
-        fixed_count = reference_sinkhorn(S, alpha, iters, lse=_lse_like_sinkhorn)
+        fixed_count = _reference_fixed_count(S[None], alpha, iters, domain)[0]
         assert sinkhorn(S, alpha, iters).tobytes() == fixed_count.tobytes()
+
+
+@settings(max_examples=20)
+@given(seeds, st.sampled_from([60.0, 99.0]))
+def test_sinkhorn_wide_score_spans_match_reference(seed, half_span):
+    # Spans up to EXP_DOMAIN_SPAN run in the exp domain without losing entries to underflow; wider ones
+    # run in the log domain: both agree with the log-domain reference.
+    rng = rng_of(seed)
+    K1, K2 = int(rng.integers(1, 7)), int(rng.integers(1, 7))
+    for scale in (half_span, 5.0 * half_span):
+        S = rng.uniform(-scale, scale, (K1, K2))
+        S.flat[0], alpha = scale, -scale
+        np.testing.assert_allclose(sinkhorn(S, alpha), reference_sinkhorn(S, alpha, 200), rtol=1e-12, atol=1e-10)
 
 
 @settings(max_examples=20)
@@ -241,35 +284,22 @@ def test_sinkhorn_batched_equals_loop(seed):
     np.testing.assert_allclose(logP[1, 2], sinkhorn(S[1, 2], 0.5, 50), atol=1e-12)
 
 
-def _reference_batched(S, alpha, iters):
-    """``reference_sinkhorn`` on a dense batch (B, K1, K2), with sinkhorn's log-sum-exp steps, for exactly ``iters``."""
-    B, K1, K2 = S.shape
-    Z = np.full((B, K1 + 1, K2 + 1), float(alpha))
-    Z[:, :K1, :K2] = S
-    norm = -np.log(K1 + K2)
-    log_mu = np.append(np.full(K1, norm), np.log(K2) + norm)
-    log_nu = np.append(np.full(K2, norm), np.log(K1) + norm)
-    v = np.zeros((B, K2 + 1))
-    for _ in range(iters):
-        u = log_mu - _lse_like_sinkhorn(Z + v[:, None, :], -1)
-        v = log_nu - _lse_like_sinkhorn(Z + u[:, :, None], -2)
-    return Z + u[:, :, None] + v[:, None, :] - norm
-
-
 @settings(max_examples=10)
-@given(seeds)
-def test_sinkhorn_batch_problems_stop_apart_with_the_bytes_of_every_iteration(seed):
+@given(seeds, st.sampled_from([("exp", 1.0), ("log", 30.0)]))
+def test_sinkhorn_batch_problems_stop_apart_with_the_bytes_of_every_iteration(seed, domain_scale):
     # Problems of a batch converge after different numbers of iterations (scores of different scales);
-    # each stops on its own, which must give the bytes of running all ``iters`` on the whole batch.
+    # each stops on its own, which must give the bytes of running all ``iters`` on the whole batch. One
+    # problem wider than EXP_DOMAIN_SPAN puts the whole batch in the log domain.
+    domain, scale = domain_scale
     rng = rng_of(seed)
-    K1, K2 = int(rng.integers(1, 12)), int(rng.integers(1, 12))
-    S = rng.standard_normal((6, K1, K2)) * np.array([0.1, 0.5, 1.0, 3.0, 6.0, 10.0])[:, None, None]
+    K1, K2 = int(rng.integers(2, 12)), int(rng.integers(2, 12))
+    S = rng.standard_normal((6, K1, K2)) * np.array([0.1, 0.5, 1.0, 3.0, 6.0, 10.0 * scale])[:, None, None]
     for iters in (3, 200):
-        assert sinkhorn(S, -1.0, iters).tobytes() == _reference_batched(S, -1.0, iters).tobytes()
+        assert sinkhorn(S, -1.0, iters).tobytes() == _reference_fixed_count(S, -1.0, iters, domain).tobytes()
     # With padding: a problem's bytes do not depend on when the others of its batch stop.
     rv, cv = rng.random((6, K1)) > 0.3, rng.random((6, K2)) > 0.3
     logP = sinkhorn(S, -1.0, row_valid=rv, col_valid=cv)
-    for b in range(6):
+    for b in range(6 if domain == "exp" else 0):
         alone = sinkhorn(S[b:b + 1], -1.0, row_valid=rv[b:b + 1], col_valid=cv[b:b + 1])
         assert alone.tobytes() == logP[b:b + 1].tobytes()
 
