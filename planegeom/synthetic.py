@@ -6,16 +6,18 @@ appearance, matching, initial pose, template classifier). Pair i of ``generate(p
 depends only on (preset, seed, i): it is pair ``i % preset.pairs_per_room`` of room
 ``i // preset.pairs_per_room``, whose scene comes from ``SeedSequence([seed, 2, room, attempt])`` and
 whose camera pairs from ``SeedSequence([seed, 3, room, attempt])``; its observations come from
-``SeedSequence([seed, 1, i, stream])``, except the initial poses and classifier outputs, drawn for a
-whole room from the streams of its first pair. Pairs are made a room at a time, so the same preset and
-seed give the same bytes in any order, serial or in parallel.
+``SeedSequence([seed, 1, i, stream])``, except what is drawn for a whole room from the streams of its
+first pair: the detections of all its first views, those of all its second views, the key of its
+appearance codes, the initial poses and the classifier outputs (with one pair per room, each pair's
+own draws). Pairs are made a room at a time, so the same preset and seed give the same bytes in any
+order, serial or in parallel.
 
 Per room: draw the scene; draw relative poses ``cam2_from_cam1`` from the templates, each tried at
 random camera-1 placements in free space; reject a candidate when camera 2 is outside the room or
 inside furniture, when the image overlap is outside ``overlap_range`` or when fewer than
 ``min_matches`` planes are visible in both views (over ``min_area_fraction`` of each image). Per pair:
-observe the detections of each view, appearance embeddings, candidate matches (a Sinkhorn matcher
-batches a room's pairs); per room: the initial poses and the template classifier.
+appearance embeddings (codes shared by the room's pairs) and candidate matches (a Sinkhorn matcher
+batches a room's pairs); per room: the detections, the initial poses and the template classifier.
 
 Convention: OpenCV cameras, metres, ``cam2_from_cam1``; K is the 640 x 480 MP3D intrinsics for every
 preset (masks at a lower resolution cover the same field of view, see ``render.scale_intrinsics``).
@@ -356,18 +358,26 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
 
 
 def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]:
-    """The ``pairs_per_room`` pairs of room ``room``: its camera pairs (``_room_pairs``), the detections
-    and embeddings of each from its own generators, the initial poses and classifier outputs of all of
-    them in one draw; a ``SinkhornMatcher`` matches the room's pairs in one batch."""
+    """The ``pairs_per_room`` pairs of room ``room``: its camera pairs (``_room_pairs``), then the room's
+    detections (first views, then second views, each side in one draw), appearance codes, initial
+    poses and classifier outputs, each pair's embeddings from its own generator; a ``SinkhornMatcher``
+    matches the room's pairs in one batch. Room-wide draws come from the streams of its first pair
+    (with one pair per room, exactly that pair's own)."""
     scene, renderer, gts = _room_pairs(preset, seed, room)
     first = room * preset.pairs_per_room
-    # The initial poses and the classifier's outputs of the room's pairs are drawn together, from the
-    # streams of its first pair (with one pair per room, exactly that pair's own).
+    views = [_gt_views(preset, renderer, gt) for gt in gts]
+    dets = [preset.detection.detect_many([v[0][side] for v in views], _rng(seed, _PAIR, first, stream))
+            for side, stream in ((0, _DETECT1), (1, _DETECT2))]
     poses = Pose._unchecked(np.stack([g.pose.R for g in gts]), np.stack([g.pose.t for g in gts]))
     init = preset.initial.sample(poses, _rng(seed, _PAIR, first, _INITIAL))
     cls = init if isinstance(preset.initial, TemplateInit) else \
         preset.classifier.sample(poses, _rng(seed, _PAIR, first, _CLASSIFIER))
-    seen = [_observe(preset, seed, first + k, scene, renderer, gt, init.pose[k], tuple(p[k] for p in cls.template_probs))
+    # The appearance codes are keyed by the first draw of the first pair's appearance stream: a plane
+    # looks alike in all the room's pairs.
+    rngs = [_rng(seed, _PAIR, first + k, _APPEARANCE) for k in range(len(gts))]
+    codes = preset.appearance.scene_codes(rngs[0])
+    seen = [_observe(preset, seed, first + k, scene, gt, views[k], (dets[0][k], dets[1][k]), init.pose[k],
+                     tuple(p[k] for p in cls.template_probs), codes, rngs[k])
             for k, gt in enumerate(gts)]
     if isinstance(preset.matcher, SinkhornMatcher):
         candidates = preset.matcher.match_many([(o.planes1, o.planes2, o.initial) for o in seen])
@@ -379,6 +389,19 @@ def _room_items(preset: SyntheticPreset, seed: int, room: int) -> list[PairItem]
                                        match_scores=c.scores, template_probs=o.template_probs,
                                        template_set=preset.cameras.templates), o.gt)
             for o, c in zip(seen, candidates)]
+
+
+def _gt_views(preset: SyntheticPreset, renderer, gt) -> tuple[tuple[PlaneSet, PlaneSet], tuple]:
+    """The GT plane sets the detector sees in both views of ``gt`` (with full-resolution masks for an
+    RGB preset) and the two images (None without RGB)."""
+    if not preset.rgb:
+        return (gt.planes1, gt.planes2), (None, None)
+    images = (renderer.render_rgb(gt.world_from_cam1, MP3D_K), renderer.render_rgb(gt.world_from_cam2, MP3D_K))
+    batch = lambda w: Pose._unchecked(w.R[None], w.t[None])
+    ids1, _, ids2, _ = _render_pairs(renderer, batch(gt.world_from_cam1), batch(gt.world_from_cam2), (640, 480))
+    planes = tuple(PlaneSet(ps.normals, ps.offsets, masks=ids[0][None] == idv[:, None, None])
+                   for ps, ids, idv in ((gt.planes1, ids1, gt.ids1), (gt.planes2, ids2, gt.ids2)))
+    return planes, images
 
 
 @dataclass(frozen=True, eq=False)
@@ -396,23 +419,15 @@ class _Observed:
     candidates: object
 
 
-def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt, initial: Pose,
-             template_probs: tuple) -> _Observed:
-    """Observations of pair ``index`` (ground truth ``gt`` of ``_room_pairs``; its initial pose and
-    classifier probabilities drawn per room) from its own generators."""
-    image1 = image2 = None
-    gt_planes = (gt.planes1, gt.planes2)
-    if preset.rgb:
-        image1 = renderer.render_rgb(gt.world_from_cam1, MP3D_K)
-        image2 = renderer.render_rgb(gt.world_from_cam2, MP3D_K)
-        batch = lambda w: Pose._unchecked(w.R[None], w.t[None])
-        ids1, _, ids2, _ = _render_pairs(renderer, batch(gt.world_from_cam1), batch(gt.world_from_cam2), (640, 480))
-        gt_planes = tuple(PlaneSet(ps.normals, ps.offsets, masks=ids[0][None] == idv[:, None, None])
-                          for ps, ids, idv in ((gt.planes1, ids1, gt.ids1), (gt.planes2, ids2, gt.ids2)))
-    det1 = preset.detection.detect(gt_planes[0], _rng(seed, _PAIR, index, _DETECT1))
-    det2 = preset.detection.detect(gt_planes[1], _rng(seed, _PAIR, index, _DETECT2))
+def _observe(preset: SyntheticPreset, seed: int, index: int, scene, gt, views: tuple, dets: tuple, initial: Pose,
+             template_probs: tuple, codes, appearance_rng) -> _Observed:
+    """Observations of pair ``index`` (ground truth ``gt`` of ``_room_pairs``, the GT planes and images
+    of ``_gt_views``; its detections, initial pose, classifier probabilities and appearance codes drawn
+    per room), its embeddings from ``appearance_rng``."""
+    gt_planes, images = views
+    det1, det2 = dets
     labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
-    emb1, emb2 = preset.appearance.embed(labels[0], labels[1], _rng(seed, _PAIR, index, _APPEARANCE))
+    emb1, emb2 = preset.appearance.embed(labels[0], labels[1], appearance_rng, codes=codes)
     # The detected planes with the appearance model's float64 (M, dim) embeddings.
     p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)
     p2 = PlaneSet._trusted(det2.planes.normals, det2.planes.offsets, det2.planes.masks, emb2)
@@ -427,7 +442,7 @@ def _observe(preset: SyntheticPreset, seed: int, index: int, scene, renderer, gt
                         planes1=gt_planes[0], planes2=gt_planes[1], gt_matches=gt.matches,
                         source1=det1.source, source2=det2.source, overlap=gt.overlap, rank=gt.rank,
                         world_from_cam1=gt.world_from_cam1, world_from_cam2=gt.world_from_cam2)
-    return _Observed(p1, p2, initial, template_probs, (image1, image2), truth, cand)
+    return _Observed(p1, p2, initial, template_probs, images, truth, cand)
 
 
 def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _RoomCache | None = None) -> PairItem:

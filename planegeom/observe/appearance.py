@@ -19,7 +19,8 @@ same instance, ``s / (1 + sigma^2)`` for two instances of one group and 0 otherw
 Determinism: the codes g and u come from a counter-based generator (Philox) keyed by a key drawn
 once from the pair's generator, with one stream per group or instance id, so an instance has the
 same code in both views whatever else was detected (or missed); the noise and the random spurious
-planes' parts then come from the pair's generator, view 1 first.
+planes' parts then come from the pair's generator, view 1 first. Pairs of one scene can share one
+key (``AppearanceModel.scene_codes``): a plane then looks alike in all of them.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from .. import _checks
 from . import _knobs
 from .detection import Detections
 
-__all__ = ["AppearanceModel", "PlaneLabels"]
+__all__ = ["AppearanceCodes", "AppearanceModel", "PlaneLabels"]
 
 _INSTANCE_STREAM, _GROUP_STREAM = 0, 1
 
@@ -110,17 +111,29 @@ class AppearanceModel:
         _knobs.nonneg(self.view_noise, "view_noise")
         _knobs.nonneg(self.fragment_noise, "fragment_noise")
 
-    def embed(self, labels1: PlaneLabels, labels2: PlaneLabels, rng) -> tuple[np.ndarray, np.ndarray]:
+    def scene_codes(self, rng) -> AppearanceCodes:
+        """The codes of one scene's groups and instances, keyed by one draw from ``rng``, for ``embed``
+        to share among the view pairs of that scene."""
+        _knobs.generator(rng)
+        return AppearanceCodes(self, rng.integers(0, np.iinfo(np.uint64).max, size=2, dtype=np.uint64, endpoint=True))
+
+    def embed(self, labels1: PlaneLabels, labels2: PlaneLabels, rng, *,
+              codes: AppearanceCodes | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Unit embeddings (M1, dim) and (M2, dim) of the detected planes of views 1 and 2.
 
-        Attach them with ``dataclasses.replace(planes, embeddings=e)``. An instance id must have the
-        same group in both views.
+        codes: the scene's codes (``scene_codes``), shared by the pairs of one scene; None keys this
+        pair's codes by a first draw from ``rng``, which then gives the noise. Attach the embeddings
+        with ``dataclasses.replace(planes, embeddings=e)``. An instance id must have the same group in
+        both views.
         """
         for name, lab in (("labels1", labels1), ("labels2", labels2)):
             if not isinstance(lab, PlaneLabels):
                 raise ValueError(f"{name}: expected PlaneLabels, got {type(lab).__name__}")
+        if codes is None:
+            codes = self.scene_codes(rng)
+        elif not isinstance(codes, AppearanceCodes) or codes.model != self:
+            raise ValueError("codes: expected the AppearanceCodes of this model (AppearanceModel.scene_codes)")
         _knobs.generator(rng)
-        key = rng.integers(0, np.iinfo(np.uint64).max, size=2, dtype=np.uint64, endpoint=True)
         inst = np.concatenate([labels1.instance, labels2.instance])
         grp = np.concatenate([labels1.group, labels2.group])
         inst, grp = inst[inst >= 0], grp[inst >= 0]
@@ -131,12 +144,10 @@ class AppearanceModel:
             i = inst[clash[0]]
             raise ValueError(f"labels1, labels2: instance {i} has two groups ({id_group[ids == i][0]} and {grp[clash[0]]})")
         groups = np.unique(id_group)
-        keyed = _KeyedCodes(key, self.dim)
-        group_codes = keyed.codes(_GROUP_STREAM, groups) if self.group_share > 0 else None
-        own = keyed.codes(_INSTANCE_STREAM, ids)
-        codes = self._mix(None if group_codes is None else group_codes[np.searchsorted(groups, id_group)], own)
-        return (self._observe(labels1, ids, codes, group_codes, rng),
-                self._observe(labels2, ids, codes, group_codes, rng))
+        group_codes = codes.group_codes(groups) if self.group_share > 0 else None
+        instance_codes = codes.instance_codes(ids, id_group)
+        return (self._observe(labels1, ids, instance_codes, group_codes, rng),
+                self._observe(labels2, ids, instance_codes, group_codes, rng))
 
     def _mix(self, group: np.ndarray | None, own: np.ndarray) -> np.ndarray:
         """Instance codes (K, D) from group codes (K, D) (None: no group part) and own parts (K, D)."""
@@ -165,25 +176,49 @@ class AppearanceModel:
         return base / np.linalg.norm(base, axis=-1, keepdims=True)
 
 
-class _KeyedCodes:
-    """Gaussian codes N(0, I_D / D) keyed by (stream, id): Philox (counter-based) under the pair's key,
-    with the counter's two high words set to (id, stream), so every id has its own stream, disjoint
-    from the others (a code uses about D / 4 counter steps of the low word)."""
+class AppearanceCodes:
+    """The codes of one scene under a key: group codes g and instance codes c (module docstring), each
+    computed on first use and kept, so pairs of one scene share them.
 
-    def __init__(self, key: np.ndarray, dim: int):
-        self._dim = dim
+    Gaussian parts N(0, I_D / D) come from Philox (counter-based) under the key, with the counter's
+    two high words set to (id, stream), so every id has its own stream, disjoint from the others (a
+    code uses about D / 4 counter steps of the low word): a code does not depend on which other ids
+    were asked for, nor when.
+    """
+
+    def __init__(self, model: AppearanceModel, key: np.ndarray):
+        self.model = model
+        self._dim = model.dim
         self._bits = np.random.Philox(key=key)
         self._gen = np.random.Generator(self._bits)
         # A fresh Philox state at counter (0, 0, id, stream): the setter copies it, so one dict serves.
         self._counter = np.zeros(4, dtype=np.uint64)
         self._state = {"bit_generator": "Philox", "state": {"counter": self._counter, "key": key},
                        "buffer": np.zeros(4, dtype=np.uint64), "buffer_pos": 4, "has_uint32": 0, "uinteger": 0}
+        self._groups: dict[int, np.ndarray] = {}
+        self._instances: dict[int, np.ndarray] = {}
 
-    def codes(self, stream: int, ids: np.ndarray) -> np.ndarray:
-        out = np.empty((ids.size, self._dim))
+    def _gaussian(self, stream: int, ids: list[int]) -> np.ndarray:
+        out = np.empty((len(ids), self._dim))
         self._counter[3] = stream
-        for r, ident in enumerate(ids.tolist()):
+        for r, ident in enumerate(ids):
             self._counter[2] = ident
             self._bits.state = self._state
             self._gen.standard_normal(out=out[r])
         return out / np.sqrt(self._dim)
+
+    def group_codes(self, groups: np.ndarray) -> np.ndarray:
+        """Codes g (K, D) of the group ids (K,)."""
+        new = [g for g in dict.fromkeys(groups.tolist()) if g not in self._groups]
+        if new:
+            self._groups.update(zip(new, self._gaussian(_GROUP_STREAM, new)))
+        return np.array([self._groups[g] for g in groups.tolist()]).reshape(len(groups), self._dim)
+
+    def instance_codes(self, ids: np.ndarray, id_group: np.ndarray) -> np.ndarray:
+        """Codes c (K, D) of the instance ids (K,) of groups id_group (K,) (a kept code keeps its group)."""
+        new = [k for k, i in enumerate(ids.tolist()) if i not in self._instances]
+        if new:
+            own = self._gaussian(_INSTANCE_STREAM, ids[new].tolist())
+            group = self.group_codes(id_group[new]) if self.model.group_share > 0 else None
+            self._instances.update(zip(ids[new].tolist(), self.model._mix(group, own)))
+        return np.array([self._instances[i] for i in ids.tolist()]).reshape(len(ids), self._dim)

@@ -193,52 +193,86 @@ class DetectionModel:
         ones; embeddings are not carried (the appearance model makes them). Same generator state and
         inputs give the same bytes.
         """
-        if not isinstance(planes, PlaneSet) or planes.normals.ndim != 2:
-            raise ValueError(f"planes: expected an unbatched PlaneSet, got {type(planes).__name__}")
+        return self.detect_many([planes], rng)[0]
+
+    def detect_many(self, views, rng) -> list[Detections]:
+        """``detect`` of several views [PlaneSet, ...] from one generator: each step of the model draws
+        for all views at once, in view order (the permutations of all views, then the masks of all
+        views), so a list of one view gives ``detect``'s bytes."""
+        views = list(views)
+        for i, planes in enumerate(views):
+            if not isinstance(planes, PlaneSet) or planes.normals.ndim != 2:
+                raise ValueError(f"planes: expected an unbatched PlaneSet, got {type(planes).__name__} (view {i})")
         _knobs.generator(rng)
-        M = len(planes)
-        kept = np.flatnonzero(rng.random(M) >= self.miss_rate)
-        n_spur = int(rng.poisson(self.spurious_rate)) if self.spurious_rate > 0 else 0
-        is_random = rng.random(n_spur) < self.spurious_random_fraction if M else np.ones(n_spur, bool)
-        n_frag = int(n_spur - is_random.sum())
-        frag_parent = rng.integers(0, M, n_frag) if n_frag else np.zeros(0, np.int64)
-
-        # True detections and fragments share the detection noise; fragments get their own on top.
-        base = np.concatenate([kept, frag_parent])
-        normals = perturb_normals(planes.normals[base], self.normal_noise_deg, rng,
-                                  convention=self.normal_noise_convention)
-        offsets = perturb_offsets(planes.offsets[base], self.offset_noise_m, rng, min_offset_m=self.min_offset_m)
-        if n_frag:
-            nk = kept.size
-            normals[nk:] = perturb_normals(normals[nk:], self.fragment_normal_noise_deg, rng,
-                                           convention=self.normal_noise_convention)
-            offsets[nk:] = perturb_offsets(offsets[nk:], self.fragment_offset_noise_m, rng,
-                                           min_offset_m=self.min_offset_m)
+        V = len(views)
+        if V == 0:
+            return []
+        M = np.array([len(p) for p in views])
+        start = np.concatenate([[0], np.cumsum(M)])          # view v's GT planes: start[v] .. start[v + 1] - 1
+        gt_view = np.repeat(np.arange(V), M)
+        kept = np.flatnonzero(rng.random(start[-1]) >= self.miss_rate)          # indices into all GT planes
+        n_spur = rng.poisson(self.spurious_rate, V) if self.spurious_rate > 0 else np.zeros(V, np.int64)
+        spur_view = np.repeat(np.arange(V), n_spur)
+        is_random = np.ones(spur_view.size, bool)         # a view without GT planes only gets random planes
+        with_gt = M[spur_view] > 0
+        is_random[with_gt] = rng.random(int(with_gt.sum())) < self.spurious_random_fraction
+        frag_view = spur_view[~is_random]
+        frag_parent = start[frag_view] + (rng.integers(0, M[frag_view]) if frag_view.size else 0)
+        n_frag = np.bincount(frag_view, minlength=V)
         n_rand = n_spur - n_frag
-        rand_n, rand_d = self._random_planes(n_rand, rng)
-        normals = np.concatenate([normals, rand_n])
-        offsets = np.concatenate([offsets, rand_d])
 
-        source = np.concatenate([kept, np.full(n_spur, -1, np.int64)])
-        parent = np.concatenate([kept, frag_parent, np.full(n_rand, -1, np.int64)])
-        # The order is drawn before the masks, so the planes are the same with or without masks.
-        order = rng.permutation(source.size) if self.shuffle else np.arange(source.size)
+        # True detections then fragments of each view, views in order: they share the detection noise,
+        # and fragments get their own on top.
+        rows = np.concatenate([kept, frag_parent])
+        row_view = np.concatenate([gt_view[kept], frag_view])
+        row_frag = np.concatenate([np.zeros(kept.size, bool), np.ones(frag_parent.size, bool)])
+        by_view = np.lexsort((row_frag, row_view))     # stable: each group keeps its order
+        rows, row_view, row_frag = rows[by_view], row_view[by_view], row_frag[by_view]
+        gt_normals = np.concatenate([p.normals for p in views])
+        gt_offsets = np.concatenate([p.offsets for p in views])
+        normals = perturb_normals(gt_normals[rows], self.normal_noise_deg, rng, convention=self.normal_noise_convention)
+        offsets = perturb_offsets(gt_offsets[rows], self.offset_noise_m, rng, min_offset_m=self.min_offset_m)
+        if frag_parent.size:
+            normals[row_frag] = perturb_normals(normals[row_frag], self.fragment_normal_noise_deg, rng,
+                                                convention=self.normal_noise_convention)
+            offsets[row_frag] = perturb_offsets(offsets[row_frag], self.fragment_offset_noise_m, rng,
+                                                min_offset_m=self.min_offset_m)
+        rand_n, rand_d = self._random_planes(int(n_rand.sum()), rng)
 
-        masks = None
-        if planes.masks is not None:
-            gt_masks = planes.masks
-            H, W = gt_masks.shape[1:]
-            masks = np.empty((base.size + n_rand, H, W), dtype=bool)
-            masks[: kept.size] = gt_masks[kept]
-            for k, p in enumerate(frag_parent):
-                masks[kept.size + k] = _fragment_mask(gt_masks[p], rng)
-            for k in range(n_rand):
-                masks[base.size + k] = _rectangle_mask(H, W, rng)
-            masks = masks[order]
-        # Unit normals (perturbed unit normals, renormalised), offsets >= min_offset_m > 0, indices by
-        # construction: the outputs need no second check.
-        return _checks.unchecked(Detections, planes=PlaneSet._trusted(normals[order], offsets[order], masks),
-                                 source=source[order], parent=parent[order])
+        row_start = np.searchsorted(row_view, np.arange(V + 1))
+        rand_start = np.concatenate([[0], np.cumsum(n_rand)])
+        out = []
+        for v in range(V):
+            r, q = slice(row_start[v], row_start[v + 1]), slice(rand_start[v], rand_start[v + 1])
+            true_v = rows[r][~row_frag[r]] - start[v]
+            frag_v = rows[r][row_frag[r]] - start[v]
+            out.append((np.concatenate([normals[r], rand_n[q]]), np.concatenate([offsets[r], rand_d[q]]),
+                        np.concatenate([true_v, np.full(n_spur[v], -1, np.int64)]),
+                        np.concatenate([true_v, frag_v, np.full(n_rand[v], -1, np.int64)]), frag_v))
+        # The orders are drawn before the masks, so the planes are the same with or without masks.
+        orders = [rng.permutation(o[2].size) if self.shuffle else np.arange(o[2].size) for o in out]
+        dets = []
+        for planes, (n, d, source, parent, frag_v), order in zip(views, out, orders):
+            masks = None if planes.masks is None else self._masks(planes.masks, parent, frag_v.size, rng)[order]
+            # Unit normals (perturbed unit normals, renormalised), offsets >= min_offset_m > 0, indices by
+            # construction: the outputs need no second check.
+            dets.append(_checks.unchecked(Detections, planes=PlaneSet._trusted(n[order], d[order], masks),
+                                          source=source[order], parent=parent[order]))
+        return dets
+
+    @staticmethod
+    def _masks(gt_masks: np.ndarray, parent: np.ndarray, n_frag: int, rng) -> np.ndarray:
+        """Masks (M', H, W) of one view's detections before shuffling: true detections carry their GT
+        mask, fragments cut their parent's, random planes get rectangles (drawn in that order)."""
+        H, W = gt_masks.shape[1:]
+        n_true = int(np.count_nonzero(parent >= 0)) - n_frag
+        masks = np.empty((parent.size, H, W), dtype=bool)
+        masks[:n_true] = gt_masks[parent[:n_true]]
+        for k in range(n_true, n_true + n_frag):
+            masks[k] = _fragment_mask(gt_masks[parent[k]], rng)
+        for k in range(n_true + n_frag, parent.size):
+            masks[k] = _rectangle_mask(H, W, rng)
+        return masks
 
     def _random_planes(self, k: int, rng) -> tuple[np.ndarray, np.ndarray]:
         if k == 0:

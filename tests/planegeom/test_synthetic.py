@@ -8,8 +8,10 @@ import pytest
 
 from planegeom import load_dataset, warp_planes
 from planegeom.dataset import save_dataset
+from planegeom.observe import AppearanceModel
 from planegeom.problem import MP3D_K
 from planegeom.synthetic import PRESETS, generate, generate_pair, get_preset, preset_meta, stream
+from planegeom import synthetic
 from planegeom.render import scale_intrinsics
 from planegeom.views import pixel_rays
 
@@ -117,6 +119,21 @@ def test_rooms_observed_together_give_the_same_bytes_serial_parallel_or_from_any
         for key in a.files:
             assert a[key].tobytes() == b[key].tobytes(), key
     assert len({it.problem.initial.t.tobytes() for it in serial}) == 18   # one draw per pair, not per room
+
+
+def test_pairs_of_a_room_share_appearance_codes():
+    # Without view noise a plane's embedding is its code, the same in every pair of its room.
+    preset = get_preset("mp3d-train").replace(appearance=AppearanceModel(view_noise=0.0), pairs_per_room=4)
+    seen, shared = {}, 0
+    _, _, gts = synthetic._room_pairs(preset, 2, 0)      # the scene's plane ids of each view
+    for item, gt in zip(generate(preset, 4, seed=2), gts):
+        for planes, ids, source in ((item.problem.planes1, gt.ids1, item.gt.source1),
+                                    (item.problem.planes2, gt.ids2, item.gt.source2)):
+            for k in np.flatnonzero(source >= 0):
+                code = seen.setdefault(int(ids[source[k]]), planes.embeddings[k].tobytes())
+                shared += code == planes.embeddings[k].tobytes()
+                assert code == planes.embeddings[k].tobytes()
+    assert shared > 2 * len(seen)     # planes seen in several views of the room
 
 
 def test_file_round_trip(tmp_path, realistic_items):

@@ -128,3 +128,45 @@ def test_bad_labels_and_inputs():
         AppearanceModel().embed(labels([1], [0]), [1], np.random.default_rng(0))
     with pytest.raises(ValueError, match="rng"):
         AppearanceModel().embed(labels([1], [0]), labels([1], [0]), np.random.RandomState(0))
+    with pytest.raises(ValueError, match="^codes"):
+        other = AppearanceModel(view_noise=0.1).scene_codes(np.random.default_rng(0))
+        AppearanceModel().embed(labels([1], [0]), labels([1], [0]), np.random.default_rng(0), codes=other)
+    with pytest.raises(ValueError, match="^codes"):
+        AppearanceModel().embed(labels([1], [0]), labels([1], [0]), np.random.default_rng(0), codes="codes")
+    with pytest.raises(ValueError, match="^rng"):
+        AppearanceModel().scene_codes(7)
+
+
+# ----------------------------------------------------------------------------- codes shared by a scene
+
+
+def test_embed_without_codes_keys_them_by_the_first_draw():
+    a, b = labels([1, 2, -1], [0, 1, -1], [False, False, True]), labels([2, 1, 7], [1, 0, 0])
+    model = AppearanceModel()
+    alone = model.embed(a, b, np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    shared = model.embed(a, b, rng, codes=model.scene_codes(rng))
+    assert alone[0].tobytes() == shared[0].tobytes() and alone[1].tobytes() == shared[1].tobytes()
+
+
+def test_pairs_sharing_scene_codes_see_an_instance_alike_and_others_apart():
+    model = AppearanceModel(view_noise=0.0)
+    codes = model.scene_codes(np.random.default_rng(5))
+    e1, _ = model.embed(labels([4, 9], [0, 1]), labels([], []), np.random.default_rng(1), codes=codes)
+    f1, f2 = model.embed(labels([9, 3], [1, 0]), labels([4], [0]), np.random.default_rng(2), codes=codes)
+    assert e1[1].tobytes() == f1[0].tobytes() and e1[0].tobytes() == f2[0].tobytes()
+    g1, _ = model.embed(labels([4, 9], [0, 1]), labels([], []), np.random.default_rng(1),
+                        codes=model.scene_codes(np.random.default_rng(6)))
+    assert abs(g1[0] @ e1[0]) < 0.9     # another scene's key: other codes (cosine ~ s = 0.5 within a group)
+
+
+def test_scene_codes_do_not_depend_on_what_was_asked_before():
+    model = AppearanceModel()
+    first, later = model.scene_codes(np.random.default_rng(8)), model.scene_codes(np.random.default_rng(8))
+    ids, groups = np.array([2, 5, 11]), np.array([0, 3, 0])
+    a = first.instance_codes(ids, groups)
+    later.instance_codes(np.array([7, 5]), np.array([1, 3]))
+    later.group_codes(np.array([9, 0]))
+    b = later.instance_codes(ids, groups)
+    assert a.tobytes() == b.tobytes() and a.shape == (3, 256)
+    assert first.group_codes(np.array([3, 0, 3])).tobytes() == later.group_codes(np.array([3, 0, 3])).tobytes()

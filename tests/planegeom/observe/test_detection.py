@@ -264,3 +264,54 @@ def test_detect_outputs_pass_the_checked_constructors(seed):
     assert det.source.dtype == det.parent.dtype == np.int64
     for a in (det.planes.normals, det.planes.offsets, det.source, det.parent):
         assert not a.flags.writeable
+
+
+# ----------------------------------------------------------------------------- several views at once
+
+
+def test_detect_many_of_one_view_is_detect_and_views_come_back_in_order():
+    views = _gt_views(5, seed=11, mask_shape=(12, 16))
+    views.insert(2, PlaneSet(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 12, 16), bool)))
+    _assert_same(NOISY.detect_many(views[:1], np.random.default_rng(4))[0], NOISY.detect(views[0], np.random.default_rng(4)))
+    dets = NOISY.detect_many(views, np.random.default_rng(4))
+    assert len(dets) == len(views) and NOISY.detect_many([], np.random.default_rng(4)) == []
+    for planes, det in zip(views, dets):
+        true = det.source >= 0
+        assert det.source.max(initial=-1) < len(planes) and det.parent.max(initial=-1) < len(planes)
+        # each view's detections are of its own GT planes, with its own masks
+        assert np.all(_angles_deg(det.planes.normals[true], planes.normals[det.source[true]]) < 40.0)
+        np.testing.assert_array_equal(det.planes.masks[true], planes.masks[det.source[true]])
+        frag = ~true & (det.parent >= 0)     # a fragment is cut from its own view's parent
+        assert not np.any(det.planes.masks[frag] & ~planes.masks[det.parent[frag]])
+        assert np.all(_angles_deg(det.planes.normals[frag], planes.normals[det.parent[frag]]) < 60.0)
+    assert sum(int(np.count_nonzero((d.source < 0) & (d.parent >= 0))) for d in dets) >= 5
+    assert np.all(dets[2].parent == -1)    # the view without GT planes only gets random planes
+
+
+def test_detect_many_draws_the_masks_last():
+    # With or without GT masks, every view gets the same planes, sources and order.
+    views = _gt_views(6, seed=12, mask_shape=(12, 16))
+    bare = [PlaneSet(p.normals, p.offsets) for p in views]
+    model = DetectionModel(miss_rate=0.2, spurious_rate=3.0, spurious_random_fraction=0.5, normal_noise_deg=3.0)
+    for a, b in zip(model.detect_many(views, np.random.default_rng(2)), model.detect_many(bare, np.random.default_rng(2))):
+        assert b.planes.masks is None and a.planes.masks is not None
+        assert a.planes.normals.tobytes() == b.planes.normals.tobytes() and a.source.tobytes() == b.source.tobytes()
+        assert a.parent.tobytes() == b.parent.tobytes() and a.planes.offsets.tobytes() == b.planes.offsets.tobytes()
+
+
+def test_detect_many_rates_match_detect_on_2000_views(views2000):
+    # Drawing views together changes which draws go where, not the model: the rates of 20 batches of 100.
+    rng = np.random.default_rng(13)
+    dets = [d for k in range(0, 2000, 100) for d in NOISY.detect_many(views2000[k:k + 100], rng)]
+    n_gt = sum(len(p) for p in views2000)
+    kept = sum(int(np.count_nonzero(d.source >= 0)) for d in dets)
+    spurious = sum(int(np.count_nonzero(d.spurious)) for d in dets)
+    assert abs(1.0 - kept / n_gt - 0.3) < 0.02
+    assert abs(spurious / 2000 - 2.0) < 0.1
+
+
+def test_detect_many_bad_views():
+    with pytest.raises(ValueError, match=r"^planes: .*\(view 1\)"):
+        NOISY.detect_many([_gt_views(1)[0], "not planes"], np.random.default_rng(0))
+    with pytest.raises(ValueError, match="^rng"):
+        NOISY.detect_many(_gt_views(2), 3)
