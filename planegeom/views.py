@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import _checks
-from .planes import PlaneSet, normal_rank
+from .planes import DEFAULT_RANK_TOL, PlaneSet, _normal_rank
 from .pose import Pose
 
 __all__ = ["visible_planes", "shared_planes", "image_overlap", "PairGroundTruth",
@@ -138,10 +138,13 @@ def pair_ground_truth(scene, world_from_cam1: Pose, world_from_cam2: Pose, plane
         n, d = scene.planes_in_camera(w)
         n, d = n[ids], d[ids]
         masks = pid[None] == ids[:, None, None]
-        views.append((ids, PlaneSet(n, d, masks=masks)))
+        # Normals rotated from the scene's unit normals, and a plane seen from its visible side has d > 0:
+        # no checks needed unless a plane without any pixel was kept (min_area_fraction 0), which the
+        # checked constructor refuses when it is behind the camera.
+        views.append((ids, PlaneSet._trusted(n, d, masks) if d.min(initial=np.inf) > 0 else PlaneSet(n, d, masks=masks)))
     (ids1, ps1), (ids2, ps2) = views
     common = np.intersect1d(ids1, ids2)
     matches = np.stack([np.searchsorted(ids1, common), np.searchsorted(ids2, common)], 1).astype(np.int64)
-    rank = int(normal_rank(ps1.normals[matches[:, 0]])) if len(common) else 0
+    rank = int(_normal_rank(ps1.normals[matches[:, 0]], np.ones(len(common)), DEFAULT_RANK_TOL)[0]) if len(common) else 0
     overlap = image_overlap(depth1, depth2, pose, K) if overlap is None else float(overlap)
     return PairGroundTruth(pose, world_from_cam1, world_from_cam2, ids1, ids2, ps1, ps2, matches, overlap, rank)
