@@ -340,7 +340,7 @@ def _load_prepared(path: Path, meta: dict) -> list[PreparedPair]:
 def training_data(config: TrainConfig, family: str, out_dir: Path, *, workers: int = 1, progress: bool = True):
     """(train, val) ``PreparedPair`` lists; the pairs are generated once and cached in ``out_dir`` as
     ``{preset}-seed{seed}-n{count}.pt`` (the prepared arrays only, read with ``weights_only=True``)."""
-    from planegeom.synthetic import generate
+    from planegeom.synthetic import DATA_VERSION, generate
 
     def one(n, seed):
         pairs = []
@@ -349,7 +349,7 @@ def training_data(config: TrainConfig, family: str, out_dir: Path, *, workers: i
             if not count:
                 continue
             path = out_dir / f"{preset}-seed{seed}-n{count}.pt"
-            meta = {"preset": preset, "seed": seed, "n": count}
+            meta = {"preset": preset, "seed": seed, "n": count, "data_version": DATA_VERSION}
             if path.is_file():
                 pairs.extend(_load_prepared(path, meta))
             else:

@@ -214,10 +214,17 @@ def get_preset(name: str) -> SyntheticPreset:
     return PRESETS[name]
 
 
+#: Raised whenever a change of the generator gives other pairs for some (preset, seed): stored with every
+#: generated set and cache, so a set made by other code is recognised. 2: rooms with several pairs draw
+#: their detections per side at once and share their appearance codes (test sets, one pair per room, kept
+#: their bytes).
+DATA_VERSION = 2
+
+
 def preset_meta(preset: SyntheticPreset, seed: int, n: int) -> dict:
     """JSON-serialisable description of a generated set (stored in its file)."""
     return {"preset": preset.name, "seed": int(seed), "n": int(n), "planegeom": _version.__version__,
-            "config": json.loads(json.dumps(dataclasses.asdict(preset), default=repr))}
+            "data_version": DATA_VERSION, "config": json.loads(json.dumps(dataclasses.asdict(preset), default=repr))}
 
 
 def _rng(seed: int, domain: int, index: int, stream: int) -> np.random.Generator:

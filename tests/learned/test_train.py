@@ -149,3 +149,15 @@ def test_cli_train_rejects_an_unknown_family(tmp_path, capsys):
     assert "names no known family" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--config", "huge", "--out", str(tmp_path)])
+
+
+def test_cached_pair_sets_are_refused_when_made_by_another_generator(data, tmp_path):
+    from learned.train import _load_prepared, _save_prepared
+    from planegeom.synthetic import DATA_VERSION
+
+    meta = {"preset": "mp3d-train", "seed": 1, "n": 8, "data_version": DATA_VERSION}
+    path = tmp_path / "cache.pt"
+    _save_prepared(path, data[0], meta)
+    assert len(_load_prepared(path, meta)) == len(data[0])
+    with pytest.raises(ValueError, match="not a cached pair set"):
+        _load_prepared(path, {**meta, "data_version": DATA_VERSION - 1})
