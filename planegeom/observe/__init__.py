@@ -6,7 +6,8 @@ state and inputs give the same bytes.
 
 * ``detection``: misses, spurious planes (fragments, random planes), plane offset / normal noise,
   and the paper's plane-noise ablation presets;
-* ``appearance``: 256-d unit embeddings from group, instance and per-view codes;
+* ``appearance``: 256-d unit embeddings from group, instance and per-view codes (a scene's codes
+  can be shared by its pairs);
 * ``matching``: oracle, corrupted (target precision / recall) and the core's Sinkhorn matcher, and
   precision / recall against the ground truth;
 * ``initial_pose``: the regression initialiser's heavy-tailed errors, a simulated template
@@ -15,7 +16,7 @@ state and inputs give the same bytes.
 Convention: OpenCV camera frames, planes ``n . X = d`` with d > 0, poses ``cam2_from_cam1``.
 """
 
-from .appearance import AppearanceModel, PlaneLabels
+from .appearance import AppearanceCodes, AppearanceModel, PlaneLabels
 from .detection import (
     DETECTION_PRESETS,
     NORMAL_NOISE_CONVENTIONS,
@@ -47,6 +48,7 @@ __all__ = [
     "NORMAL_NOISE_CONVENTIONS",
     "REGRESSION_PRESETS",
     "TEMPLATE_PRESETS",
+    "AppearanceCodes",
     "AppearanceModel",
     "CandidateMatches",
     "CorruptedMatcher",

@@ -17,11 +17,11 @@ _STATUS = {-1: "no-matches", 0: "max-evaluations", 1: "ok", 2: "ok", 3: "ok", 4:
 @dataclass(frozen=True)
 class NumeRef2Options(NumeRefOptions):
     """``NumeRefOptions`` with the refiner's defaults, chosen by ``planegeom tune`` on 300 pairs of
-    ``mp3d-realistic-train`` (seed 1): Huber scale 0.8 m, rotation-prior weight 1 per radian
-    (8.53°, 0.991 m there, against 8.79°, 1.034 m at 0.05 m)."""
+    ``mp3d-realistic-train`` (seed 1): Huber scale 0.2 m, rotation-prior weight 3 per radian
+    (8.20°, 0.990 m there, against 8.72°, 1.065 m at 0.8 m and 1, the choice before data version 2)."""
 
-    huber_delta_m: float = 0.8
-    rot_prior_weight: float = 1.0
+    huber_delta_m: float = 0.2
+    rot_prior_weight: float = 3.0
 
 
 @register
