@@ -433,7 +433,8 @@ def _observe(preset: SyntheticPreset, seed: int, index: int, scene, gt, views: t
     per room), its embeddings from ``appearance_rng``."""
     gt_planes, images = views
     det1, det2 = dets
-    labels = [PlaneLabels.from_detections(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
+    # The scene's own plane ids and surfaces: no checks
+    labels = [PlaneLabels._of(d, ids, scene.plane_surface[ids]) for d, ids in ((det1, gt.ids1), (det2, gt.ids2))]
     emb1, emb2 = preset.appearance.embed(labels[0], labels[1], appearance_rng, codes=codes)
     # The detected planes with the appearance model's float64 (M, dim) embeddings.
     p1 = PlaneSet._trusted(det1.planes.normals, det1.planes.offsets, det1.planes.masks, emb1)

@@ -84,6 +84,12 @@ class PlaneLabels:
         parent = detections.parent
         if parent.size and parent.max() >= inst.size:
             raise ValueError(f"instance_ids: {inst.size} GT planes, but a detection comes from GT plane {parent.max()}")
+        return cls._of(detections, inst, grp)
+
+    @classmethod
+    def _of(cls, detections: Detections, inst: np.ndarray, grp: np.ndarray) -> PlaneLabels:
+        """``from_detections`` of int64 ids the library owns (one per GT plane the detections index)."""
+        parent = detections.parent
         shown = parent >= 0
         instance = np.where(shown, inst[np.where(shown, parent, 0)] if inst.size else -1, -1).astype(np.int64)
         group = np.where(shown, grp[np.where(shown, parent, 0)] if grp.size else -1, -1).astype(np.int64)
@@ -172,8 +178,12 @@ class AppearanceModel:
                 base[random] = self._mix(None, own)
         sigma = np.where(labels.spurious & ~random, np.hypot(self.view_noise, self.fragment_noise), self.view_noise)
         if np.any(sigma > 0):
-            base += sigma[:, None] * rng.standard_normal((M, D)) / np.sqrt(D)
-        return base / np.linalg.norm(base, axis=-1, keepdims=True)
+            noise = rng.standard_normal((M, D))
+            noise *= sigma[:, None]
+            noise /= np.sqrt(D)
+            base += noise
+        base /= np.sqrt(np.add.reduce(base * base, axis=-1, keepdims=True))   # np.linalg.norm's arithmetic
+        return base
 
 
 class AppearanceCodes:

@@ -38,6 +38,7 @@ Convention: planes in the view's OpenCV camera frame, unit normal n and offset d
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -285,17 +286,23 @@ class DetectionModel:
 
 def _fragment_mask(parent: np.ndarray, rng) -> np.ndarray:
     """The part of ``parent`` (H, W) bool on one side of a random line through one of its pixels."""
-    ys, xs = np.nonzero(parent)
-    if ys.size == 0:
+    pixels = np.flatnonzero(parent)        # row-major, the order of np.nonzero
+    if pixels.size == 0:
         return np.zeros_like(parent)
-    k = rng.integers(ys.size)
+    k = rng.integers(pixels.size)
     phi = rng.uniform(0.0, 2.0 * np.pi)
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    dx, dy = (np.arange(x0, x1) - xs[k])[None, :], (np.arange(y0, y1) - ys[k])[:, None]
-    side = dx * np.cos(phi) + dy * np.sin(phi) >= 0
-    out = np.zeros_like(parent)
-    out[y0:y1, x0:x1] = parent[y0:y1, x0:x1] & side
-    return out
+    H, W = parent.shape
+    y, x = divmod(int(pixels[k]), W)
+    rows, cols = _grid(H, W)
+    return parent & ((cols - x) * np.cos(phi) + (rows - y) * np.sin(phi) >= 0)
+
+
+@lru_cache(maxsize=None)
+def _grid(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices (H, 1) and column indices (1, W), int64, read-only."""
+    rows, cols = np.arange(H)[:, None], np.arange(W)[None, :]
+    rows.flags.writeable = cols.flags.writeable = False
+    return rows, cols
 
 
 def _rectangle_mask(H: int, W: int, rng) -> np.ndarray:
