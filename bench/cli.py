@@ -63,10 +63,13 @@ def _generate(args) -> int:
 
 
 def _synthbench(args) -> int:
-    from .synthetic_throughput import format_stage_times, format_synthetic_report, run_stage_times, run_synthetic_throughput
+    from .synthetic_throughput import (TRAINING_STREAMS, format_stage_times, format_synthetic_report, run_stage_times,
+                                       run_synthetic_throughput)
 
     print(format_synthetic_report(run_synthetic_throughput(test_pairs=args.test_pairs, train_pairs=args.train_pairs,
-                                                           workers=args.workers, seed=args.seed)))
+                                                           train_presets=tuple(args.streams or TRAINING_STREAMS),
+                                                           workers=args.workers,
+                                                           seed=args.seed)))
     for preset in (args.stages or ["mp3d-train"]) if args.stages is not None else ():
         print(format_stage_times(preset, run_stage_times(preset, pairs=args.stage_pairs, seed=args.seed)))
     return 0
@@ -148,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     sb.add_argument("--test-pairs", type=_positive_int, default=200)
     sb.add_argument("--train-pairs", type=_positive_int, default=2000)
     sb.add_argument("--workers", type=_positive_int, default=2, help="processes of the parallel training stream")
+    sb.add_argument("--streams", nargs="+", metavar="PRESET",
+                    help="training streams to time (default: the four that planegeom train reads)")
     sb.add_argument("--seed", type=int, default=0)
     sb.add_argument("--stages", nargs="*", metavar="PRESET",
                     help="also split these presets' time per pair into stages (default with no name: mp3d-train)")

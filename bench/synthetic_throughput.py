@@ -2,8 +2,9 @@
 
 Targets of the synthetic-scenes issue: 1000 test pairs (low-resolution masks) in at most 60 s on one
 core, i.e. >= 16.7 pairs/s, and training streams (no RGB) at >= 500 pairs/s. The test set is timed
-in a process pinned to one CPU; each training stream (oracle ``mp3d-train`` and ``mp3d-realistic-train``
-with the Sinkhorn matcher, by default) is timed serially (pinned) and with ``workers`` processes
+in a process pinned to one CPU; each training stream (by default all four: ``mp3d-train`` and
+``scannet-train`` with oracle matching, ``mp3d-realistic-train`` and ``scannet-realistic-train`` with the
+Sinkhorn matcher, the ones ``planegeom train`` reads) is timed serially (pinned) and with ``workers`` processes
 (``planegeom.synthetic.stream(..., workers=N)``), after a warm-up that imports and starts everything.
 ``run_stage_times`` splits one preset's time per pair into its stages (the room, ray casting, screening,
 ground truth, the rest of the camera-pair search, the observation models), in a pinned process.
@@ -20,9 +21,10 @@ from planegeom.synthetic import generate, stream
 
 from .core_throughput import _pin_one_core
 
-__all__ = ["TARGETS", "run_synthetic_throughput", "format_synthetic_report", "run_stage_times", "format_stage_times"]
+__all__ = ["TARGETS", "TRAINING_STREAMS", "run_synthetic_throughput", "format_synthetic_report", "run_stage_times", "format_stage_times"]
 
 TARGETS = {"test set, one core (pairs/s)": 1000 / 60, "training stream (pairs/s)": 500}
+TRAINING_STREAMS = ("mp3d-train", "mp3d-realistic-train", "scannet-train", "scannet-realistic-train")
 
 
 def _stream_rate(preset: str, pairs: int, workers: int, seed: int) -> float:
@@ -38,7 +40,7 @@ def _stream_rate(preset: str, pairs: int, workers: int, seed: int) -> float:
 
 
 def run_synthetic_throughput(*, test_preset: str = "mp3d-like", test_pairs: int = 200,
-                             train_presets: tuple[str, ...] = ("mp3d-train", "mp3d-realistic-train"),
+                             train_presets: tuple[str, ...] = TRAINING_STREAMS,
                              train_pairs: int = 2000, workers: int = 2, seed: int = 0) -> dict:
     """Measure and return {measure: pairs per second} (plus the pinning and CPU count)."""
     report = {"cpus": os.cpu_count()}
