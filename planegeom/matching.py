@@ -207,13 +207,16 @@ def _exp_domain_potentials(Z, top, log_mu, log_nu, iters):
     E = np.exp(Z - top[:, None, None])
     ET = np.ascontiguousarray(np.swapaxes(E, -1, -2))
     mu, nu = np.exp(log_mu), np.exp(log_nu)
+    # 1 where a marginal is 0 (padding, an empty side's dustbin): there the sum is 0 or the scaling is
+    # forced to 0, and adding 1 gives 0 / 1 = 0; elsewhere the sum is > 0 and adding 0 leaves it exact.
+    mu_off, nu_off = (mu == 0).astype(float), (nu == 0).astype(float)
 
-    def step(b, E, ET, mu, nu):
+    def step(b, E, ET, mu, nu, mu_off, nu_off):
         # einsum's own loops, not BLAS: the sums, hence the bytes, do not depend on the BLAS build
-        a = np.divide(mu, np.einsum("bij,bj->bi", E, b), out=np.zeros_like(mu), where=mu > 0)
-        return a, np.divide(nu, np.einsum("bij,bj->bi", ET, a), out=np.zeros_like(nu), where=nu > 0)
+        a = mu / (np.einsum("bij,bj->bi", E, b) + mu_off)
+        return a, nu / (np.einsum("bij,bj->bi", ET, a) + nu_off)
 
-    a, b = _until_repeat(step, np.ones(nu.shape), (E, ET, mu, nu), iters)
+    a, b = _until_repeat(step, np.ones(nu.shape), (E, ET, mu, nu, mu_off, nu_off), iters)
     with np.errstate(divide="ignore"):
         return np.log(a) - top[:, None], np.log(b)
 

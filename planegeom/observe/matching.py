@@ -112,6 +112,11 @@ def _cosines(e1, e2, M1: int, M2: int) -> np.ndarray | None:
     b = _checks.as_float(e2, "embeddings2", min_ndim=2)
     if a.ndim != 2 or a.shape[0] != M1 or b.ndim != 2 or b.shape[0] != M2 or a.shape[1] != b.shape[1]:
         raise ValueError(f"embeddings1, embeddings2: expected ({M1}, D) and ({M2}, D), got {a.shape} and {b.shape}")
+    return _cosine_matrix(a, b)
+
+
+def _cosine_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cosines (M1, M2) of float64 embeddings (M1, D) and (M2, D) (a ``PlaneSet``'s, already checked)."""
     na, nb = np.linalg.norm(a, axis=1, keepdims=True), np.linalg.norm(b, axis=1, keepdims=True)
     if np.any(na == 0) or np.any(nb == 0):
         raise ValueError("embeddings1, embeddings2: zero embedding")
@@ -277,7 +282,10 @@ class SinkhornMatcher:
             rv[k, :m1], cv[k, :m2] = True, True
             n1[k, :m1], d1[k, :m1], n2[k, :m2], d2[k, :m2] = p1.normals, p1.offsets, p2.normals, p2.offsets
             if self.use_appearance:
-                S[k, :m1, :m2] += self.embedding_scale * _cosines(p1.embeddings, p2.embeddings, m1, m2)
+                e1, e2 = p1.embeddings, p2.embeddings
+                if e1.shape[1] != e2.shape[1]:
+                    raise ValueError(f"embeddings1, embeddings2: expected ({m1}, D) and ({m2}, D), got {e1.shape} and {e2.shape}")
+                S[k, :m1, :m2] += self.embedding_scale * _cosine_matrix(e1, e2)
         if self.use_geometry:
             R = np.stack([pairs[b][2].R for b in full])
             t = np.stack([pairs[b][2].t for b in full])
