@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _checks
-from ..matching import assignment_pairs, geometric_affinity, mutual_matches, sinkhorn
+from ..matching import geometric_affinity, mutual_matches, sinkhorn
 from ..planes import PlaneSet
 from ..pose import Pose
 from . import _knobs
@@ -116,7 +116,9 @@ def _cosines(e1, e2, M1: int, M2: int) -> np.ndarray | None:
 
 
 def _cosine_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cosines (M1, M2) of float64 embeddings (M1, D) and (M2, D) (a ``PlaneSet``'s, already checked)."""
+    """Cosines (M1, M2) of finite float64 embeddings (M1, D) and (M2, D) (e.g. a ``PlaneSet``'s)."""
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"embeddings1, embeddings2: expected one embedding size D, got {a.shape} and {b.shape}")
     na, nb = np.linalg.norm(a, axis=1, keepdims=True), np.linalg.norm(b, axis=1, keepdims=True)
     if np.any(na == 0) or np.any(nb == 0):
         raise ValueError("embeddings1, embeddings2: zero embedding")
@@ -281,32 +283,32 @@ class SinkhornMatcher:
             (p1, p2, _), (m1, m2) = pairs[b], sizes[b]
             rv[k, :m1], cv[k, :m2] = True, True
             n1[k, :m1], d1[k, :m1], n2[k, :m2], d2[k, :m2] = p1.normals, p1.offsets, p2.normals, p2.offsets
-            if self.use_appearance:
-                e1, e2 = p1.embeddings, p2.embeddings
-                if e1.shape[1] != e2.shape[1]:
-                    raise ValueError(f"embeddings1, embeddings2: expected ({m1}, D) and ({m2}, D), got {e1.shape} and {e2.shape}")
-                S[k, :m1, :m2] += self.embedding_scale * _cosine_matrix(e1, e2)
+            if self.use_appearance:   # PlaneSet embeddings are checked finite float64 (M, D) already
+                S[k, :m1, :m2] += self.embedding_scale * _cosine_matrix(p1.embeddings, p2.embeddings)
         if self.use_geometry:
             R = np.stack([pairs[b][2].R for b in full])
             t = np.stack([pairs[b][2].t for b in full])
             S += geometric_affinity(n1, d1, n2, d2, R, t, normal_weight=self.normal_weight,
                                     offset_weight=self.offset_weight)
         log_p = sinkhorn(S, self.dustbin, self.iters, row_valid=rv, col_valid=cv)
-        # Padding entries of log P are -inf: they never win a row or column of a real plane, nor pass the
-        # threshold, so the batch's mutual maxima are each pair's own.
-        k, i, j = np.nonzero(mutual_matches(log_p, self.threshold))
-        scores = np.clip(np.exp(log_p[k, i, j]), 0.0, 1.0)
-        bounds = np.searchsorted(k, np.arange(B + 1))
-        for kk, b in enumerate(full):
-            lo, hi = bounds[kk], bounds[kk + 1]
-            out[b] = _checks.unchecked(CandidateMatches, matches=np.stack([i[lo:hi], j[lo:hi]], axis=1),
-                                       scores=scores[lo:hi])
+        for b, cand in zip(full, self._candidates_many(log_p)):
+            out[b] = cand
         return out
 
     def _candidates(self, log_p: np.ndarray) -> CandidateMatches:
         """Mutual matches of one Sinkhorn output (M1 + 1, M2 + 1) and their probabilities."""
-        pairs = assignment_pairs(mutual_matches(log_p, self.threshold))
-        return CandidateMatches(pairs, np.clip(np.exp(log_p[pairs[:, 0], pairs[:, 1]]), 0.0, 1.0))
+        return self._candidates_many(log_p[None])[0]
+
+    def _candidates_many(self, log_p: np.ndarray) -> list[CandidateMatches]:
+        """``_candidates`` of each Sinkhorn output of a batch (B, K1 + 1, K2 + 1). Padding entries of log P
+        are -inf: they never win a row or column of a real plane, nor pass the threshold, so the batch's
+        mutual maxima are each problem's own (in ``assignment_pairs`` order)."""
+        k, i, j = np.nonzero(mutual_matches(log_p, self.threshold))
+        scores = np.clip(np.exp(log_p[k, i, j]), 0.0, 1.0)
+        bounds = np.searchsorted(k, np.arange(len(log_p) + 1))
+        ij = np.stack([i, j], axis=1).astype(np.int64, copy=False)
+        return [_checks.unchecked(CandidateMatches, matches=ij[lo:hi], scores=scores[lo:hi])
+                for lo, hi in zip(bounds[:-1], bounds[1:])]
 
 
 @dataclass(frozen=True)

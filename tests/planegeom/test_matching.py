@@ -197,19 +197,31 @@ def _reference_fixed_count(S, alpha, iters, domain):
     return Z + u[:, :, None] + v[:, None, :] - norm
 
 
+def _assert_bytes_of_every_iteration(S, alpha, domain, *, single=False):
+    """sinkhorn of the dense batch S (B, K1, K2) (of S[0] alone when ``single``), which must run in
+    ``domain`` (the log domain as soon as one problem's scores span more than EXP_DOMAIN_SPAN), gives
+    the bytes of ``_reference_fixed_count`` for 3 and for 200 iterations."""
+    widest = max(np.ptp(np.append(x, alpha)) for x in S)
+    assert (widest > EXP_DOMAIN_SPAN) == (domain == "log")
+    for iters in (3, 200):
+        fixed_count = _reference_fixed_count(S, alpha, iters, domain)
+        got = sinkhorn(S[0], alpha, iters)[None] if single else sinkhorn(S, alpha, iters)
+        assert got.tobytes() == fixed_count.tobytes()
+
+
 @settings(max_examples=20)
 @given(seeds, st.sampled_from([("exp", 4.0), ("log", 60.0)]))
 def test_sinkhorn_early_stop_gives_the_same_bytes(seed, domain_scale):
     # sinkhorn stops once the potentials repeat exactly; the result must equal all iterations' bytes.
-    # Scores 4 N(0, 1) span less than EXP_DOMAIN_SPAN (the exp domain), 60 N(0, 1) more (the log domain).
+    # Scores 4 N(0, 1) span less than EXP_DOMAIN_SPAN (the exp domain), 60 N(0, 1) with two at +-150 more
+    # (the log domain).
     domain, scale = domain_scale
     rng = rng_of(seed)
     K1, K2 = int(rng.integers(2, 16)), int(rng.integers(2, 16))
     S, alpha = scale * rng.standard_normal((K1, K2)) - 3.0, rng.uniform(-3.0, 1.0)
-    assert (np.ptp(np.append(S, alpha)) > EXP_DOMAIN_SPAN) == (domain == "log")
-    for iters in (3, 200):
-        fixed_count = _reference_fixed_count(S[None], alpha, iters, domain)[0]
-        assert sinkhorn(S, alpha, iters).tobytes() == fixed_count.tobytes()
+    if domain == "log":   # a few wide scores can still span less than EXP_DOMAIN_SPAN: widen two of them
+        S.flat[0], S.flat[-1] = 150.0, -150.0
+    _assert_bytes_of_every_iteration(S[None], alpha, domain, single=True)
 
 
 @settings(max_examples=20)
@@ -294,8 +306,9 @@ def test_sinkhorn_batch_problems_stop_apart_with_the_bytes_of_every_iteration(se
     rng = rng_of(seed)
     K1, K2 = int(rng.integers(2, 12)), int(rng.integers(2, 12))
     S = rng.standard_normal((6, K1, K2)) * np.array([0.1, 0.5, 1.0, 3.0, 6.0, 10.0 * scale])[:, None, None]
-    for iters in (3, 200):
-        assert sinkhorn(S, -1.0, iters).tobytes() == _reference_fixed_count(S, -1.0, iters, domain).tobytes()
+    if domain == "log":   # the widest problem surely spans more than EXP_DOMAIN_SPAN
+        S[5].flat[0], S[5].flat[-1] = 150.0, -150.0
+    _assert_bytes_of_every_iteration(S, -1.0, domain)
     # With padding: a problem's bytes do not depend on when the others of its batch stop.
     rv, cv = rng.random((6, K1)) > 0.3, rng.random((6, K2)) > 0.3
     logP = sinkhorn(S, -1.0, row_valid=rv, col_valid=cv)
