@@ -1,7 +1,8 @@
 """Throughput of the synthetic benchmark: test-set generation on one core and training streams.
 
 Targets of the synthetic-scenes issue: 1000 test pairs (low-resolution masks) in at most 60 s on one
-core, i.e. >= 16.7 pairs/s, and training streams (no RGB) at >= 500 pairs/s. The test set is timed
+core, i.e. >= 16.7 pairs/s, and training streams (no RGB) at >= 500 pairs/s, a stream using the
+machine's CPUs (``workers``, by default 2, one per CPU of the reference machine). The test set is timed
 in a process pinned to one CPU; each training stream (by default all four: ``mp3d-train`` and
 ``scannet-train`` with oracle matching, ``mp3d-realistic-train`` and ``scannet-realistic-train`` with the
 Sinkhorn matcher, the ones ``planegeom train`` reads) is timed serially (pinned) and with ``workers`` processes
@@ -75,7 +76,9 @@ def format_synthetic_report(report: dict) -> str:
     for key, value in report.items():
         if key in ("cpus", "pinning"):
             continue
-        target = TARGETS.get(key) or (TARGETS["training stream (pairs/s)"] if " stream, " in key else None)
+        # The stream target holds for a stream with workers (the issue asks one core of the test set
+        # alone); a one-core stream's rate is its cost per pair, shown without a target.
+        target = TARGETS.get(key) or (TARGETS["training stream (pairs/s)"] if " workers (pairs/s)" in key else None)
         lines.append(f"  {key:<50} {value:9.1f}" + (f"   target >= {target:.1f}" if target else ""))
     return "\n".join(lines)
 

@@ -98,17 +98,23 @@ def _pixel_centres(W: int, H: int, WK: int, HK: int) -> np.ndarray:
 class SceneRenderer:
     """Ray caster of one ``Scene`` (builds one Open3D ``RaycastingScene``, reused by every call).
 
-    Textures for ``render_rgb`` are generated on first use of each surface and kept.
+    threads: ray-casting threads per call; None casts with as many as the CPUs this process may use
+    (one per process suits processes that share the CPUs, as those of a parallel ``generate``). The
+    hits do not depend on it. Textures for ``render_rgb`` are generated on first use of each surface
+    and kept.
     """
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, *, threads: int | None = None):
         if not isinstance(scene, Scene):
             raise ValueError(f"scene: expected a Scene, got {type(scene).__name__}")
         o3d = _open3d()
         self.scene = scene
         # Open3D's automatic thread count ignores CPU affinity: a process pinned to one core would run
         # several ray-casting threads on it (about 25 % slower), so cast with as many as it may use.
-        self._threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
+        if threads is None:   # 0 where the affinity is unknown: Open3D's own count
+            self._threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
+        else:
+            self._threads = _checks.integer(threads, "threads", minimum=1)
         self._o3d = o3d
         self._caster = o3d.t.geometry.RaycastingScene()
         self._caster.add_triangles(o3d.core.Tensor(np.ascontiguousarray(scene.vertices, dtype=np.float32)),

@@ -267,7 +267,7 @@ def _room_pairs(preset: SyntheticPreset, seed: int, room: int):
     P, margin, need = preset.placements, preset.camera_margin_m, preset.pairs_per_room
     for redraw in range(1000):
         scene = generate_scene(_rng(seed, _ROOM, room, redraw + 1), preset.room)
-        renderer = SceneRenderer(scene)
+        renderer = SceneRenderer(scene, threads=_ray_threads)
         rng = _rng(seed, _ROOM_CAMERAS, room, redraw + 1)
         found, budget = [], preset.max_attempts * need
         while budget > 0 and len(found) < need:
@@ -459,6 +459,16 @@ def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _Roo
     return cache.get(preset, seed, index // preset.pairs_per_room)[index % preset.pairs_per_room]
 
 
+#: Ray-casting threads of this process's renderers (None: as many as its CPUs); 1 in the processes of a
+#: parallel run, which share the CPUs one process per CPU (``_init_worker``).
+_ray_threads: int | None = None
+
+
+def _init_worker() -> None:
+    global _ray_threads
+    _ray_threads = 1
+
+
 def _generate_chunk(args) -> list[PairItem]:
     preset, seed, indices = args
     cache = _RoomCache()
@@ -529,7 +539,7 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
 
             # An error stops the pool; blocks already made are then freed by multiprocessing's resource
             # tracker when the interpreter exits.
-            with mp.get_context("spawn").Pool(workers) as pool:
+            with mp.get_context("spawn").Pool(workers, _init_worker) as pool:
                 for handle in pool.imap(_generate_block, [(preset, seed, c) for c in chunks]):
                     items = _take_block(handle)
                     out.extend(items)
@@ -557,7 +567,7 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
     import multiprocessing as mp
 
     chunks = _chunks(start, None, _chunk_step(preset))
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with mp.get_context("spawn").Pool(workers, _init_worker) as pool:
 
         def submit():
             return pool.apply_async(_generate_block, ((preset, seed, list(next(chunks))),))

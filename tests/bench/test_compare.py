@@ -54,7 +54,12 @@ def test_synthbench_reports_rates():
 
     report = run_synthetic_throughput(test_pairs=2, train_presets=("mp3d-train",), train_pairs=4, workers=1)
     assert report["test set, one core (pairs/s)"] > 0 and report["mp3d-train stream, one core (pairs/s)"] > 0
-    assert "target >= 500.0" in format_synthetic_report(report).splitlines()[-1]
+    assert "target" not in format_synthetic_report(report).splitlines()[-1]   # a one-core stream: no target
+    # The stream target is shown beside streams with workers; the test set's beside the test set.
+    lines = format_synthetic_report({"cpus": 2, "pinning": "pinned", "mp3d-train stream, 2 workers (pairs/s)": 600.0,
+                                     "test set, one core (pairs/s)": 20.0,
+                                     "mp3d-train stream, one core (pairs/s)": 300.0}).splitlines()
+    assert lines[1].endswith("target >= 500.0") and lines[2].endswith("target >= 16.7") and "target" not in lines[3]
 
 
 def test_stage_times_sum_to_the_total():

@@ -262,6 +262,9 @@ def test_bad_inputs():
     pose = world_from_camera([0.0, 0.0, 1.4], 0.0)
     with pytest.raises(ValueError, match="scene"):
         SceneRenderer("room")
+    for threads in (0, -1, 1.0, True):
+        with pytest.raises(ValueError, match="threads"):
+            SceneRenderer(scene, threads=threads)
     with pytest.raises(ValueError, match="world_from_cam"):
         renderer.render(np.eye(4), MP3D_K)
     for K in (np.eye(3)[:2], np.diag([-500.0, 500.0, 1.0]), np.full((3, 3), np.nan), np.eye(3) * 2):
@@ -282,3 +285,12 @@ def test_bad_inputs():
         renderer.colours(np.zeros((2, 3)), np.array([0.0, 1.0]))
     with pytest.raises(ValueError, match="k_size"):
         scale_intrinsics(MP3D_K, (160, 120), k_size=(0, 480))
+
+
+def test_thread_count_does_not_change_the_hits():
+    scene = generate_scene(np.random.default_rng(4), RoomConfig())
+    poses = upright_cameras(scene, np.random.default_rng(5), 6)
+    renders = [SceneRenderer(scene, threads=k).render(poses, MP3D_K, (64, 48)) for k in (1, 2, 3)]
+    renders.append(SceneRenderer(scene).render(poses, MP3D_K, (64, 48)))
+    for pid, depth in renders[1:]:
+        assert pid.tobytes() == renders[0][0].tobytes() and depth.tobytes() == renders[0][1].tobytes()
