@@ -306,3 +306,14 @@ def test_file_round_trip_with_a_view_without_detections(tmp_path, realistic_item
     back = load_dataset(path)[0]
     assert len(back.problem.planes1) == 0 and back.problem.planes1.masks.shape == (0, H, W)
     assert np.array_equal(back.problem.planes2.masks, p.planes2.masks)
+
+
+def test_worker_processes_cast_rays_with_one_thread(monkeypatch):
+    # A parallel run has one process per CPU: its renderers must not start more ray-casting threads.
+    preset = get_preset("scannet-train").replace(pairs_per_room=1)
+    monkeypatch.setattr(synthetic, "_ray_threads", None)
+    _, renderer, _ = synthetic._room_pairs(preset, 0, 0)
+    assert renderer._threads == (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0)
+    synthetic._init_worker()
+    _, renderer, _ = synthetic._room_pairs(preset, 0, 0)
+    assert renderer._threads == 1
