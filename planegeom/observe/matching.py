@@ -110,9 +110,9 @@ def _cosines(e1, e2, M1: int, M2: int) -> np.ndarray | None:
         raise ValueError("embeddings1, embeddings2: give both or neither")
     a = _checks.as_float(e1, "embeddings1", min_ndim=2)
     b = _checks.as_float(e2, "embeddings2", min_ndim=2)
-    if a.ndim != 2 or a.shape[0] != M1 or b.ndim != 2 or b.shape[0] != M2 or a.shape[1] != b.shape[1]:
+    if a.ndim != 2 or a.shape[0] != M1 or b.ndim != 2 or b.shape[0] != M2:
         raise ValueError(f"embeddings1, embeddings2: expected ({M1}, D) and ({M2}, D), got {a.shape} and {b.shape}")
-    return _cosine_matrix(a, b)
+    return _cosine_matrix(a, b)   # which checks that both have one D
 
 
 def _cosine_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
