@@ -230,14 +230,11 @@ class SceneRenderer:
         Rt, n = np.swapaxes(R, -1, -2), self.scene.plane_normals
         m = (Rt[..., 0, None] * n[:, 0] + Rt[..., 1, None] * n[:, 1] + Rt[..., 2, None] * n[:, 2]).transpose(1, 0, 2)
         m = m.reshape(3, -1)
-        flat = np.arange(B)[:, None] * P + np.maximum(pid, 0)
-        h = height[flat]
-        slope = m[0][flat] * cam[..., 0] + m[1][flat] * cam[..., 1] + m[2][flat]
-        valid = (pid >= 0) & (h > 0) & (slope < 0)
-        depth = np.full((B, N), np.inf)
-        np.divide(-h, slope, out=depth, where=valid)
-        redo = np.flatnonzero(~valid)
-        if redo.size:  # misses, and rare hits through an edge or vertex exactly (see ``_recast``)
+        from . import _compiled   # imports numba on first use
+        depth, valid = np.empty((B, N)), np.empty((B, N), dtype=bool)
+        if _compiled.hit_depths(pid, cam, height, np.ascontiguousarray(m), P, depth, valid):
+            # Misses, and rare hits through an edge or vertex exactly (see ``_recast``).
+            redo = np.flatnonzero(~valid)
             b, k = np.divmod(redo, N)
             D = np.einsum("rij,rj->ri", R[b], cam[b if len(cam) > 1 else 0, k])
             pid.flat[redo], depth.flat[redo] = self._recast(C[b], D, pid.flat[redo], t_hit.flat[redo])

@@ -288,61 +288,31 @@ class Scene:
         """(...,) bool: the points (..., 3) that lie inside the room polygon at least ``margin`` metres
         from every wall line, with margin <= z <= ceiling_height - margin, and at least ``margin`` from
         every furniture box (Euclidean distance to the solid box). Corridors are not free space."""
+        from . import _compiled   # imports numba on first use
         X = _checks.as_float(points, "points", trailing=(3,))
         m = _checks.finite_scalar(margin, "margin", nonneg=True)
-        flat = X.reshape(-1, 3)
-        # Each test runs only on the points that passed the cheaper ones before it (point by point, so
-        # the result is the same as testing every point).
-        keep = np.flatnonzero((flat[:, 2] >= m) & (flat[:, 2] <= self.ceiling_height - m))
-        keep = keep[_inside_polygon(flat[keep, :2], self.footprint)]
-        keep = keep[_distance_to_boundary(flat[keep, :2], self.footprint) >= m]
-        if len(self.furniture_heights):
-            keep = keep[np.all(_box_signed_distance(flat[keep], self.furniture_boxes, self.furniture_heights) >= m, axis=-1)]
-        free = np.zeros(len(flat), dtype=bool)
-        free[keep] = True
-        return free.reshape(X.shape[:-1])
+        frames = self.__dict__.get("_furniture_frames")
+        if frames is None:   # computed once per scene
+            frames = _box_frames(self.furniture_boxes, self.furniture_heights)
+            object.__setattr__(self, "_furniture_frames", frames)
+        free = np.empty(X.shape[:-1], dtype=bool)
+        _compiled.free_points(np.ascontiguousarray(X.reshape(-1, 3)), self.footprint, self.ceiling_height, m, *frames,
+                              free.reshape(-1))
+        return free
 
 
 # Geometry helpers ------------------------------------------------------------------------------------
 
-def _inside_polygon(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """Crossing-number test of points (..., 2) against a polygon (K, 2) (boundary points: either side)."""
-    x, y = xy[..., 0], xy[..., 1]
-    inside = np.zeros(x.shape, dtype=bool)
-    for (x0, y0), (x1, y1) in zip(ring, np.roll(ring, -1, axis=0)):
-        straddles = (y0 > y) != (y1 > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_cross = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-        inside ^= straddles & (x < x_cross)
-    return inside
-
-
-def _distance_to_boundary(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """Distance (...,) from points (..., 2) to the nearest edge of a polygon (K, 2)."""
-    best = np.full(xy.shape[:-1], np.inf)
-    for a, b in zip(ring, np.roll(ring, -1, axis=0)):
-        ab = b - a
-        s = np.clip(((xy - a) @ ab) / (ab @ ab), 0.0, 1.0)
-        np.minimum(best, np.linalg.norm(xy - (a + s[..., None] * ab), axis=-1), out=best)
-    return best
-
-
-def _box_signed_distance(X: np.ndarray, corners: np.ndarray, heights) -> np.ndarray:
-    """Signed distances from points (..., 3) to solid boxes over rectangles; corners (4, 2) and a
-    height give (...,), corners (F, 4, 2) and heights (F,) give (..., F); z spans [0, height]."""
-    corners = np.asarray(corners, dtype=np.float64)
-    single = corners.ndim == 2
-    c = corners[None] if single else corners
-    h = np.atleast_1d(np.asarray(heights, dtype=np.float64))
+def _box_frames(corners: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames of solid boxes over rectangles corners (F, 4, 2) with heights (F,) (z from 0 to height):
+    footprint centres (F, 2), unit footprint axes (F, 2, 2) along edges 0-1 and 0-3, and half extents
+    (F, 3), as ``_compiled.free_points`` takes them."""
+    c = corners.reshape(-1, 4, 2)
     ex, ey = c[:, 1] - c[:, 0], c[:, 3] - c[:, 0]
     lx, ly = np.linalg.norm(ex, axis=-1), np.linalg.norm(ey, axis=-1)
-    axes = np.stack([ex / lx[:, None], ey / ly[:, None]], axis=1)            # (F, 2, 2)
-    half = np.stack([lx / 2, ly / 2, h / 2], axis=-1)                        # (F, 3)
-    rel = X[..., None, :2] - c.mean(axis=1)                                  # (..., F, 2)
-    local = np.concatenate([np.einsum("...fi,fki->...fk", rel, axes), (X[..., None, 2] - half[:, 2])[..., None]], -1)
-    q = np.abs(local) - half
-    d = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
-    return d[..., 0] if single else d
+    axes = np.stack([ex / lx[:, None], ey / ly[:, None]], axis=1)
+    half = np.stack([lx / 2, ly / 2, heights / 2], axis=-1)
+    return np.ascontiguousarray(c.mean(axis=1)), np.ascontiguousarray(axes), np.ascontiguousarray(half)
 
 
 def _overlap(p: np.ndarray, q: np.ndarray) -> bool:

@@ -80,27 +80,19 @@ def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0
     n = int(np.prod(lead, dtype=np.int64))
     if n == 0:
         return np.zeros(lead)
-    rays = _pixel_rays(np.asarray(K, dtype=np.float64).tobytes(), W, H).reshape(-1, 3)
-    R, t = cam2_from_cam1.R.reshape(n, 3, 3), cam2_from_cam1.t.reshape(n, 3)
-
-    def one_way(dA, dB, R, t):
-        dA, dB = dA.reshape(n, -1), dB.reshape(n, -1)
-        ok = np.isfinite(dA)
-        Y = (rays @ np.swapaxes(R, -1, -2)) * np.where(ok, dA, 0.0)[..., None] + t[:, None, :]
-        z = Y[..., 2]
-        front = ok & (z > 1e-6)
-        z = np.where(front, z, 1.0)
-        u = np.rint(K[0, 0] * Y[..., 0] / z + K[0, 2])   # K is upper triangular, no skew
-        v = np.rint(K[1, 1] * Y[..., 1] / z + K[1, 2])
-        inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-        pixel = np.where(inside, v * W + u, 0.0).astype(np.int64)
-        zb = np.take_along_axis(dB, pixel, axis=1)
-        seen = inside & (np.abs(zb - z) <= rel_tol * z + abs_tol)
-        return np.count_nonzero(seen, axis=1) / dA.shape[1]
-
-    Rt = np.swapaxes(R, -1, -2)
+    from . import _compiled   # imports numba on first use
+    K = np.asarray(K, dtype=np.float64)
+    rays = _pixel_rays(K.tobytes(), W, H).reshape(-1, 3)
+    R = np.ascontiguousarray(cam2_from_cam1.R.reshape(n, 3, 3))
+    t = np.ascontiguousarray(cam2_from_cam1.t.reshape(n, 3))
+    Rt = np.ascontiguousarray(np.swapaxes(R, -1, -2))
     back = -np.einsum("nij,nj->ni", Rt, t)
-    overlap = 0.5 * (one_way(depth1, depth2, R, t) + one_way(depth2, depth1, Rt, back))
+    a, b = np.ascontiguousarray(depth1.reshape(n, -1)), np.ascontiguousarray(depth2.reshape(n, -1))
+    fwd, rev = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    camera = (rays, K[0, 0], K[0, 2], K[1, 1], K[1, 2], W, H, float(rel_tol), float(abs_tol))  # K has no skew
+    _compiled.seen_counts(a, b, R, t, *camera, fwd)
+    _compiled.seen_counts(b, a, Rt, back, *camera, rev)
+    overlap = 0.5 * (fwd / a.shape[1] + rev / a.shape[1])
     return float(overlap[0]) if lead == () else overlap.reshape(lead)
 
 

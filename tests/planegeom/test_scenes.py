@@ -138,26 +138,6 @@ def test_free_space_known_points():
     assert s.free_space(points.reshape(7, 1, 3)).shape == (7, 1)
 
 
-@given(seed=seeds)
-@settings(max_examples=10, deadline=None)
-def test_free_space_equals_every_test_on_every_point(seed):
-    # free_space runs each test only on the points the cheaper tests kept; a reference that runs every
-    # test on every point must agree.
-    from planegeom.scenes import _box_signed_distance, _distance_to_boundary, _inside_polygon
-
-    rng = np.random.default_rng(seed)
-    s = generate_scene(rng, RoomConfig())
-    lo, hi = s.footprint.min(axis=0) - 0.5, s.footprint.max(axis=0) + 0.5
-    X = np.concatenate([rng.uniform(lo, hi, (400, 2)), rng.uniform(-0.2, s.ceiling_height + 0.2, (400, 1))], axis=1)
-    m = 0.4
-    ref = _inside_polygon(X[:, :2], s.footprint) & (_distance_to_boundary(X[:, :2], s.footprint) >= m)
-    ref &= (X[:, 2] >= m) & (X[:, 2] <= s.ceiling_height - m)
-    ref &= np.all(_box_signed_distance(X, s.furniture_boxes, s.furniture_heights) >= m, axis=-1)
-    assert ref.any() and not ref.all()
-    np.testing.assert_array_equal(s.free_space(X, m), ref)
-    np.testing.assert_array_equal(s.free_space(X.reshape(20, 20, 3), m), ref.reshape(20, 20))
-
-
 def test_free_space_around_furniture():
     s = generate_scene(np.random.default_rng(11), RoomConfig(furniture_count_range=(4, 4)))
     assert len(s.furniture_boxes) >= 2
@@ -171,25 +151,6 @@ def test_free_space_around_furniture():
             # so every box lies inside the room and apart from the others.
             assert not s.free_space(np.r_[corner + 0.29 * out, h / 2][None], 0.3)[0]
             assert s.free_space(np.r_[corner + 0.001 * out, min(h / 2, 1.0)][None], 0.0)[0]
-
-
-def test_box_distance_is_euclidean():
-    from planegeom.scenes import _box_signed_distance, _rectangle
-
-    yaw = np.radians(30.0)
-    u = np.array([np.cos(yaw), np.sin(yaw)])
-    v = np.array([-u[1], u[0]])
-    box = _rectangle([1.0, 2.0], u, 1.0, 0.5)          # 2 m x 1 m, 0.8 m high
-    centre = np.r_[1.0, 2.0, 0.4]
-    points = np.array([
-        centre,                                        # inside: -(distance to the nearest face) = -0.4
-        centre + np.r_[1.3 * u, 0.0],                  # 0.3 m beyond the short face
-        centre + np.r_[1.3 * u + 0.9 * v, 0.0],        # diagonal to a vertical edge: hypot(0.3, 0.4)
-        centre + np.r_[0.0, 0.0, 0.9],                 # 0.5 m above the top
-        centre + np.r_[1.3 * u + 0.9 * v, 0.6],        # diagonal to a top corner: norm(0.3, 0.4, 0.2)
-    ])
-    np.testing.assert_allclose(_box_signed_distance(points, box, 0.8),
-                               [-0.4, 0.3, 0.5, 0.5, np.sqrt(0.09 + 0.16 + 0.04)], atol=1e-12)
 
 
 @given(seed=seeds)

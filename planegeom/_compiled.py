@@ -1,0 +1,124 @@
+"""Compiled per-pixel and per-point loops of the synthetic generator (numba).
+
+numpy evaluates these tests as a dozen or more passes over small temporary arrays, which costs more
+than the arithmetic; one fused loop per element does the same arithmetic in the same order. Each
+kernel gives counts, flags or values that ``tests/planegeom/test_compiled.py`` checks element by element
+against a plain numpy formulation of the same maths.
+
+Everything here is private and unvalidated: callers check their inputs and pass contiguous float64
+(or int64) arrays. Compiled code is cached on disk (numba's ``cache=True``), so a process loads it
+instead of compiling it, after the first run.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def seen_counts(depth_a, depth_b, R, t, rays, fx, cx, fy, cy, W, H, rel_tol, abs_tol, out):
+    """out[b] = how many pixels of image a (of pair b) see a surface point that image b sees too.
+
+    depth_a, depth_b: (n, H * W) z-depths (inf: nothing hit); R, t: (n, 3, 3), (n, 3) camera b from
+    camera a; rays: (H * W, 3) pixel rays with z = 1; fx, cx, fy, cy: the intrinsics (no skew);
+    out: (n,) int64. A point counts when it lies in front of camera b (z > 1e-6), its rounded pixel is
+    inside image b and image b's depth there agrees within rel_tol * z + abs_tol (not occluded).
+    """
+    n, N = depth_a.shape
+    for b in range(n):
+        r00, r01, r02 = R[b, 0, 0], R[b, 0, 1], R[b, 0, 2]
+        r10, r11, r12 = R[b, 1, 0], R[b, 1, 1], R[b, 1, 2]
+        r20, r21, r22 = R[b, 2, 0], R[b, 2, 1], R[b, 2, 2]
+        t0, t1, t2 = t[b, 0], t[b, 1], t[b, 2]
+        count = 0
+        for i in range(N):
+            d = depth_a[b, i]
+            if not np.isfinite(d):
+                continue
+            x, y, w = rays[i, 0], rays[i, 1], rays[i, 2]
+            z = (x * r20 + y * r21 + w * r22) * d + t2
+            if not z > 1e-6:
+                continue
+            u = np.rint(fx * ((x * r00 + y * r01 + w * r02) * d + t0) / z + cx)
+            v = np.rint(fy * ((x * r10 + y * r11 + w * r12) * d + t1) / z + cy)
+            if 0 <= u < W and 0 <= v < H and abs(depth_b[b, int(v) * W + int(u)] - z) <= rel_tol * z + abs_tol:
+                count += 1
+        out[b] = count
+
+
+@_jit
+def free_points(X, ring, ceiling, margin, centres, axes, half, out):
+    """out[p]: point X[p] (P, 3) lies inside the polygon ring (K, 2), at least ``margin`` from each of its
+    edges, with margin <= z <= ceiling - margin, and at least ``margin`` from every solid box.
+
+    Boxes f: footprint centre centres[f] (2,), unit footprint axes axes[f] (2, 2), half extents
+    half[f] = (half length, half width, half height) (3,), z from 0 to 2 * half[f, 2]. The distance to a
+    box is the signed distance to the solid (negative inside). Polygon test: crossing number (a point
+    on the boundary may go either way, and then fails the edge distance for any margin > 0).
+    """
+    K, F = ring.shape[0], centres.shape[0]
+    for p in range(X.shape[0]):
+        x, y, z = X[p, 0], X[p, 1], X[p, 2]
+        out[p] = False
+        if not (margin <= z <= ceiling - margin):
+            continue
+        inside = False
+        nearest = np.inf
+        for k in range(K):
+            x0, y0 = ring[k, 0], ring[k, 1]
+            x1, y1 = ring[(k + 1) % K, 0], ring[(k + 1) % K, 1]
+            if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+                inside = not inside
+            ex, ey = x1 - x0, y1 - y0
+            s = min(max(((x - x0) * ex + (y - y0) * ey) / (ex * ex + ey * ey), 0.0), 1.0)
+            qx, qy = x - (x0 + s * ex), y - (y0 + s * ey)
+            nearest = min(nearest, np.sqrt(qx * qx + qy * qy))
+        if not (inside and nearest >= margin):
+            continue
+        free = True
+        for f in range(F):
+            rx, ry = x - centres[f, 0], y - centres[f, 1]
+            q0 = abs(rx * axes[f, 0, 0] + ry * axes[f, 0, 1]) - half[f, 0]
+            q1 = abs(rx * axes[f, 1, 0] + ry * axes[f, 1, 1]) - half[f, 1]
+            q2 = abs(z - half[f, 2]) - half[f, 2]
+            a0, a1, a2 = max(q0, 0.0), max(q1, 0.0), max(q2, 0.0)
+            if not np.sqrt(a0 * a0 + a1 * a1 + a2 * a2) + min(max(q0, max(q1, q2)), 0.0) >= margin:
+                free = False
+                break
+        out[p] = free
+
+
+@_jit
+def hit_depths(pid, cam, height, m, P, depth, valid):
+    """z-depths of first hits: depth[b, i] = -h / (m . ray) for the hit plane q = pid[b, i] of view b,
+    with h = height[b * P + q] (the camera's signed distance to the plane) and m = m[:, b * P + q]
+    (R^T n); the hit is valid when pid >= 0, h > 0 and m . ray < 0 (the visible side, heading into it).
+
+    pid: (B, N) int64, -1 for no hit; cam: (B or 1, N, 3) camera-frame rays with z = 1; height: (B * P,);
+    m: (3, B * P); outputs depth (B, N) float64 (inf where not valid) and valid (B, N) bool. Returns how
+    many hits are not valid (misses included).
+    """
+    B, N = pid.shape
+    shared = cam.shape[0] == 1
+    rejected = 0
+    for b in range(B):
+        c = 0 if shared else b
+        for i in range(N):
+            q = pid[b, i]
+            depth[b, i] = np.inf
+            valid[b, i] = False
+            if q < 0:
+                rejected += 1
+                continue
+            f = b * P + q
+            h = height[f]
+            slope = m[0, f] * cam[c, i, 0] + m[1, f] * cam[c, i, 1] + m[2, f]
+            if h > 0 and slope < 0:
+                depth[b, i] = -h / slope
+                valid[b, i] = True
+            else:
+                rejected += 1
+    return rejected

@@ -1,0 +1,81 @@
+"""Plain numpy formulations of the compiled kernels (``planegeom._compiled``), whole-array and
+unoptimised, for the tests to check the kernels against element by element."""
+
+import numpy as np
+
+
+def inside_polygon(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Crossing-number test of points (..., 2) against a polygon (K, 2) (boundary points: either side)."""
+    x, y = xy[..., 0], xy[..., 1]
+    inside = np.zeros(x.shape, dtype=bool)
+    for (x0, y0), (x1, y1) in zip(ring, np.roll(ring, -1, axis=0)):
+        straddles = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= straddles & (x < x_cross)
+    return inside
+
+
+def distance_to_boundary(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Distance (...,) from points (..., 2) to the nearest edge of a polygon (K, 2)."""
+    best = np.full(xy.shape[:-1], np.inf)
+    for a, b in zip(ring, np.roll(ring, -1, axis=0)):
+        ab = b - a
+        s = np.clip(((xy - a) @ ab) / (ab @ ab), 0.0, 1.0)
+        np.minimum(best, np.linalg.norm(xy - (a + s[..., None] * ab), axis=-1), out=best)
+    return best
+
+
+def box_signed_distance(X: np.ndarray, corners: np.ndarray, heights) -> np.ndarray:
+    """Signed distances (..., F) from points (..., 3) to solid boxes over rectangles corners (F, 4, 2)
+    with heights (F,), z from 0 to the height (negative inside)."""
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    h = np.atleast_1d(np.asarray(heights, dtype=np.float64))
+    ex, ey = c[:, 1] - c[:, 0], c[:, 3] - c[:, 0]
+    lx, ly = np.linalg.norm(ex, axis=-1), np.linalg.norm(ey, axis=-1)
+    axes = np.stack([ex / lx[:, None], ey / ly[:, None]], axis=1)            # (F, 2, 2)
+    half = np.stack([lx / 2, ly / 2, h / 2], axis=-1)                        # (F, 3)
+    rel = X[..., None, :2] - c.mean(axis=1)                                  # (..., F, 2)
+    local = np.concatenate([np.einsum("...fi,fki->...fk", rel, axes), (X[..., None, 2] - half[:, 2])[..., None]], -1)
+    q = np.abs(local) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+
+def free_space(scene, X: np.ndarray, margin: float) -> np.ndarray:
+    """``Scene.free_space`` with every test on every point."""
+    free = inside_polygon(X[:, :2], scene.footprint) & (distance_to_boundary(X[:, :2], scene.footprint) >= margin)
+    free &= (X[:, 2] >= margin) & (X[:, 2] <= scene.ceiling_height - margin)
+    if len(scene.furniture_heights):
+        free &= np.all(box_signed_distance(X, scene.furniture_boxes, scene.furniture_heights) >= margin, axis=-1)
+    return free
+
+
+def seen_counts(depth_a, depth_b, R, t, K, W, H, rel_tol=0.03, abs_tol=0.02) -> np.ndarray:
+    """(n,) pixels of images a (n, H * W) whose surface point image b sees (``image_overlap``'s test),
+    with R, t (n, 3, 3), (n, 3) camera b from camera a."""
+    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    rays = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(K).T
+    ok = np.isfinite(depth_a)
+    Y = (rays @ np.swapaxes(R, -1, -2)) * np.where(ok, depth_a, 0.0)[..., None] + t[:, None, :]
+    z = Y[..., 2]
+    front = ok & (z > 1e-6)
+    z = np.where(front, z, 1.0)
+    col = np.rint(K[0, 0] * Y[..., 0] / z + K[0, 2])
+    row = np.rint(K[1, 1] * Y[..., 1] / z + K[1, 2])
+    inside = front & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    pixel = np.where(inside, row * W + col, 0.0).astype(np.int64)
+    zb = np.take_along_axis(depth_b, pixel, axis=1)
+    return np.count_nonzero(inside & (np.abs(zb - z) <= rel_tol * z + abs_tol), axis=1)
+
+
+def hit_depths(pid, cam, height, m, P) -> tuple[np.ndarray, np.ndarray]:
+    """(depth, valid) of ``_compiled.hit_depths`` for pid (B, N), cam (B or 1, N, 3), height (B * P,),
+    m (3, B * P)."""
+    B = pid.shape[0]
+    flat = np.arange(B)[:, None] * P + np.maximum(pid, 0)
+    h = height[flat]
+    slope = m[0][flat] * cam[..., 0] + m[1][flat] * cam[..., 1] + m[2][flat]
+    valid = (pid >= 0) & (h > 0) & (slope < 0)
+    depth = np.full(pid.shape, np.inf)
+    np.divide(-h, slope, out=depth, where=valid)
+    return depth, valid
