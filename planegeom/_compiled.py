@@ -1,9 +1,11 @@
 """Compiled per-pixel and per-point loops of the synthetic generator (numba).
 
 numpy evaluates these tests as a dozen or more passes over small temporary arrays, which costs more
-than the arithmetic; one fused loop per element does the same arithmetic in the same order. Each
-kernel gives counts, flags or values that ``tests/planegeom/test_compiled.py`` checks element by element
-against a plain numpy formulation of the same maths.
+than the arithmetic; one loop per element computes the same formulas. The kernels give counts and
+flags (``seen_counts``, ``free_points``), which a last-bit difference from numpy's summation order in
+a 3 x 3 product could change only for a point exactly on a threshold, and depths (``hit_depths``) by
+numpy's own sequence of operations. ``tests/planegeom/test_compiled.py`` checks each kernel element by
+element against a plain numpy formulation (``tests/planegeom/numpy_reference.py``).
 
 Everything here is private and unvalidated: callers check their inputs and pass contiguous float64
 (or int64) arrays. Compiled code is cached on disk (numba's ``cache=True``), so a process loads it

@@ -3,6 +3,8 @@ unoptimised, for the tests to check the kernels against element by element."""
 
 import numpy as np
 
+from planegeom.scenes import _box_frames
+
 
 def inside_polygon(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
     """Crossing-number test of points (..., 2) against a polygon (K, 2) (boundary points: either side)."""
@@ -29,13 +31,8 @@ def distance_to_boundary(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
 def box_signed_distance(X: np.ndarray, corners: np.ndarray, heights) -> np.ndarray:
     """Signed distances (..., F) from points (..., 3) to solid boxes over rectangles corners (F, 4, 2)
     with heights (F,), z from 0 to the height (negative inside)."""
-    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
-    h = np.atleast_1d(np.asarray(heights, dtype=np.float64))
-    ex, ey = c[:, 1] - c[:, 0], c[:, 3] - c[:, 0]
-    lx, ly = np.linalg.norm(ex, axis=-1), np.linalg.norm(ey, axis=-1)
-    axes = np.stack([ex / lx[:, None], ey / ly[:, None]], axis=1)            # (F, 2, 2)
-    half = np.stack([lx / 2, ly / 2, h / 2], axis=-1)                        # (F, 3)
-    rel = X[..., None, :2] - c.mean(axis=1)                                  # (..., F, 2)
+    centres, axes, half = _box_frames(np.asarray(corners, dtype=np.float64), np.atleast_1d(np.asarray(heights, float)))
+    rel = X[..., None, :2] - centres                                        # (..., F, 2)
     local = np.concatenate([np.einsum("...fi,fki->...fk", rel, axes), (X[..., None, 2] - half[:, 2])[..., None]], -1)
     q = np.abs(local) - half
     return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
