@@ -124,3 +124,33 @@ def hit_depths(pid, cam, height, m, P, depth, valid):
             else:
                 rejected += 1
     return rejected
+
+
+@_jit
+def plane_pixel_counts(pid, out):
+    """out[r, q]: how many entries of row r of the label images pid (n, H * W) equal plane id q, for
+    q < out.shape[1] (out: (n, Q) int64); -1 (no plane) is not counted."""
+    out[:] = 0
+    for r in range(pid.shape[0]):
+        for i in range(pid.shape[1]):
+            q = pid[r, i]
+            if q >= 0:
+                out[r, q] += 1
+
+
+@_jit
+def common_indices(a, b, out):
+    """The pairs (i, j) with a[i] == b[j] of two ascending arrays of distinct ids a, b, in ascending order,
+    written to out (at least min(len(a), len(b)), 2) int64; returns how many."""
+    i = j = k = 0
+    while i < a.shape[0] and j < b.shape[0]:
+        if a[i] < b[j]:
+            i += 1
+        elif a[i] > b[j]:
+            j += 1
+        else:
+            out[k, 0], out[k, 1] = i, j
+            k += 1
+            i += 1
+            j += 1
+    return k

@@ -38,9 +38,9 @@ def _pixel_rays(K_bytes: bytes, W: int, H: int) -> np.ndarray:
 def _area_fractions(plane_id: np.ndarray, slots: int) -> np.ndarray:
     """(n, slots - 1) share of each image covered by plane ids 0 .. slots - 2, for label images
     (n, H * W) with -1 for no plane."""
-    n = plane_id.shape[0]
-    flat = plane_id + (np.arange(n) * slots + 1)[:, None]
-    counts = np.bincount(flat.ravel(), minlength=n * slots).reshape(n, slots)[:, 1:]
+    from . import _compiled   # imports numba on first use
+    counts = np.empty((plane_id.shape[0], slots - 1), dtype=np.int64)
+    _compiled.plane_pixel_counts(np.ascontiguousarray(plane_id), counts)
     return counts / plane_id.shape[1]
 
 
@@ -135,8 +135,10 @@ def pair_ground_truth(scene, world_from_cam1: Pose, world_from_cam2: Pose, plane
         # checked constructor refuses when it is behind the camera.
         views.append((ids, PlaneSet._trusted(n, d, masks) if d.min(initial=np.inf) > 0 else PlaneSet(n, d, masks=masks)))
     (ids1, ps1), (ids2, ps2) = views
-    common = np.intersect1d(ids1, ids2)
-    matches = np.stack([np.searchsorted(ids1, common), np.searchsorted(ids2, common)], 1).astype(np.int64)
-    rank = int(_normal_rank(ps1.normals[matches[:, 0]], np.ones(len(common)), DEFAULT_RANK_TOL)[0]) if len(common) else 0
+    from . import _compiled   # imports numba on first use
+    matches = np.empty((min(len(ids1), len(ids2)), 2), dtype=np.int64)   # rows (i, j): ids1[i] == ids2[j]
+    matches = matches[:_compiled.common_indices(ids1, ids2, matches)]
+    shared = len(matches)
+    rank = int(_normal_rank(ps1.normals[matches[:, 0]], np.ones(shared), DEFAULT_RANK_TOL)[0]) if shared else 0
     overlap = image_overlap(depth1, depth2, pose, K) if overlap is None else float(overlap)
     return PairGroundTruth(pose, world_from_cam1, world_from_cam2, ids1, ids2, ps1, ps2, matches, overlap, rank)

@@ -76,3 +76,14 @@ def hit_depths(pid, cam, height, m, P) -> tuple[np.ndarray, np.ndarray]:
     depth = np.full(pid.shape, np.inf)
     np.divide(-h, slope, out=depth, where=valid)
     return depth, valid
+
+
+def plane_pixel_counts(pid: np.ndarray, Q: int) -> np.ndarray:
+    """(n, Q) counts of plane ids 0 .. Q - 1 in each row of pid (n, N) (-1: no plane)."""
+    return np.stack([np.bincount(row[row >= 0], minlength=Q)[:Q] for row in pid]).reshape(len(pid), Q)
+
+
+def common_indices(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(K, 2) rows (i, j) with a[i] == b[j], ascending, for ascending distinct ids a, b."""
+    common = np.intersect1d(a, b)
+    return np.stack([np.searchsorted(a, common), np.searchsorted(b, common)], 1).astype(np.int64)

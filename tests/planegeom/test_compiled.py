@@ -92,6 +92,8 @@ def test_free_points_keep_the_euclidean_distance_to_a_box():
                        centre + np.r_[1.3 * u + 0.9 * v, 0.6]])    # diagonal to a top corner
     distance = np.array([0.3, 0.5, 0.5, np.sqrt(0.09 + 0.16 + 0.04)])
     np.testing.assert_allclose(ref.box_signed_distance(points, box[None], [0.8])[:, 0], distance, atol=1e-12)
+    # inside: minus the distance to the nearest face (the top and bottom, 0.4 m)
+    np.testing.assert_allclose(ref.box_signed_distance(centre[None], box[None], [0.8]), [[-0.4]], atol=1e-12)
     for below, expected in ((True, True), (False, False)):
         for p, d in zip(points, distance):
             out = np.empty(1, dtype=bool)
@@ -118,3 +120,27 @@ def test_hit_depths_equal_the_numpy_formula(seed):
         np.testing.assert_array_equal(valid, expected_valid)
         np.testing.assert_array_equal(depth, expected_depth)
         assert rejected == np.count_nonzero(~expected_valid) and 0 < rejected < B * N
+
+
+@given(seed=seeds)
+@settings(max_examples=20, deadline=None)
+def test_plane_pixel_counts_equal_bincount(seed):
+    rng = rng_of(seed)
+    n, N, Q = 4, 200, 9
+    pid = rng.integers(-1, Q, (n, N)).astype(rng.choice([np.int32, np.int64]))
+    pid[0] = -1                                        # an image without any plane
+    out = np.empty((n, Q), dtype=np.int64)
+    _compiled.plane_pixel_counts(pid, out)
+    np.testing.assert_array_equal(out, ref.plane_pixel_counts(pid, Q))
+    assert out[0].sum() == 0 and out.sum() == np.count_nonzero(pid >= 0)
+
+
+@given(seed=seeds)
+@settings(max_examples=30, deadline=None)
+def test_common_indices_equal_intersect1d(seed):
+    rng = rng_of(seed)
+    a = np.flatnonzero(rng.random(40) < rng.uniform(0, 1))
+    b = np.flatnonzero(rng.random(40) < rng.uniform(0, 1))
+    out = np.empty((min(len(a), len(b)), 2), dtype=np.int64)
+    k = _compiled.common_indices(a, b, out)
+    np.testing.assert_array_equal(out[:k], ref.common_indices(a, b).reshape(-1, 2))
