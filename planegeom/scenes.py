@@ -347,12 +347,12 @@ def _overlap_fast(p: np.ndarray, disc_p, q: np.ndarray, disc_q) -> bool:
 
 
 def _rectangle(centre, axis, half_length: float, half_width: float) -> np.ndarray:
-    """Counter-clockwise corners (4, 2) of a rectangle with long axis ``axis`` (unit 2-vector)."""
-    u = np.asarray(axis, float)
-    v = np.array([-u[1], u[0]])
-    c = np.asarray(centre, float)
-    return np.array([c - half_length * u - half_width * v, c + half_length * u - half_width * v,
-                     c + half_length * u + half_width * v, c - half_length * u + half_width * v])
+    """Counter-clockwise corners (4, 2) of a rectangle with long axis ``axis`` (unit 2-vector); plain
+    floats (numpy is slow on four corners), in numpy's order of operations: c -+ l u -+ w v."""
+    (cx, cy), (ux, uy) = (float(x) for x in centre), (float(x) for x in axis)
+    lx, ly, wx, wy = half_length * ux, half_length * uy, half_width * -uy, half_width * ux
+    return np.array([[cx - lx - wx, cy - ly - wy], [cx + lx - wx, cy + ly - wy],
+                     [cx + lx + wx, cy + ly + wy], [cx - lx + wx, cy - ly + wy]])
 
 
 def _fan_triangles(ring: np.ndarray) -> np.ndarray:
@@ -527,7 +527,8 @@ def _place_furniture(rng, ring, notch, walls, H, c: RoomConfig):
                 axis = np.array([np.cos(yaw), np.sin(yaw)])
                 clearance = _FREE_CLEARANCE
             box = _rectangle(centre, axis, half_l, half_w)
-            if np.any(np.abs(box[:, 0]) > hw - clearance) or np.any(np.abs(box[:, 1]) > hd - clearance):
+            corners = box.tolist()
+            if max(abs(x) for x, _ in corners) > hw - clearance or max(abs(y) for _, y in corners) > hd - clearance:
                 continue
             if notch is not None and _overlap(box, _inflate_axis_aligned(notch, clearance)):
                 continue
