@@ -1,10 +1,10 @@
 """Compiled per-pixel and per-point loops of the synthetic generator (numba).
 
 numpy evaluates these tests as a dozen or more passes over small temporary arrays, which costs more
-than the arithmetic; one loop per element computes the same formulas. The kernels give counts and
-flags (``seen_counts``, ``free_points``), which a last-bit difference from numpy's summation order in
-a 3 x 3 product could change only for a point exactly on a threshold, and depths (``hit_depths``) by
-numpy's own sequence of operations. ``tests/planegeom/test_compiled.py`` checks each kernel element by
+than the arithmetic; one loop per element computes the same formulas. ``plane_pixel_counts`` and
+``common_indices`` are exact integer work; ``seen_counts`` and ``free_points`` give counts and flags,
+which a last-bit difference from numpy's summation order in a 3 x 3 product could change only for a
+point exactly on a threshold; ``hit_depths`` follows numpy's own sequence of operations. ``tests/planegeom/test_compiled.py`` checks each kernel element by
 element against a plain numpy formulation (``tests/planegeom/numpy_reference.py``).
 
 Everything here is private and unvalidated: callers check their inputs and pass contiguous float64
