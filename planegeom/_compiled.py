@@ -154,3 +154,21 @@ def common_indices(a, b, out):
             i += 1
             j += 1
     return k
+
+
+@_jit
+def fragment_mask(parent, k, cos_phi, sin_phi, out):
+    """out (H, W) bool: the pixels of ``parent`` (H, W) bool with (c - x) cos_phi + (r - y) sin_phi >= 0,
+    the side of a line through (row y, column x), the k-th set pixel of ``parent`` in row-major order."""
+    H, W = parent.shape
+    y = x = -1
+    seen = 0
+    for r in range(H):
+        for c in range(W):
+            if parent[r, c]:
+                if seen == k:
+                    y, x = r, c
+                seen += 1
+    for r in range(H):
+        for c in range(W):
+            out[r, c] = parent[r, c] and (c - x) * cos_phi + (r - y) * sin_phi >= 0

@@ -38,7 +38,6 @@ Convention: planes in the view's OpenCV camera frame, unit normal n and offset d
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -285,24 +284,17 @@ class DetectionModel:
 
 
 def _fragment_mask(parent: np.ndarray, rng) -> np.ndarray:
-    """The part of ``parent`` (H, W) bool on one side of a random line through one of its pixels."""
-    pixels = np.flatnonzero(parent)        # row-major, the order of np.nonzero
-    if pixels.size == 0:
+    """The part of ``parent`` (H, W) bool on one side of a random line through one of its pixels (the
+    k-th in row-major order, k uniform)."""
+    from .. import _compiled   # imports numba on first use
+    count = int(np.count_nonzero(parent))
+    if count == 0:
         return np.zeros_like(parent)
-    k = rng.integers(pixels.size)
+    k = rng.integers(count)
     phi = rng.uniform(0.0, 2.0 * np.pi)
-    H, W = parent.shape
-    y, x = divmod(int(pixels[k]), W)
-    rows, cols = _grid(H, W)
-    return parent & ((cols - x) * np.cos(phi) + (rows - y) * np.sin(phi) >= 0)
-
-
-@lru_cache(maxsize=None)
-def _grid(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row indices (H, 1) and column indices (1, W), int64, read-only."""
-    rows, cols = np.arange(H)[:, None], np.arange(W)[None, :]
-    rows.flags.writeable = cols.flags.writeable = False
-    return rows, cols
+    out = np.empty_like(parent)
+    _compiled.fragment_mask(np.ascontiguousarray(parent), int(k), float(np.cos(phi)), float(np.sin(phi)), out)
+    return out
 
 
 def _rectangle_mask(H: int, W: int, rng) -> np.ndarray:

@@ -87,3 +87,10 @@ def common_indices(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(K, 2) rows (i, j) with a[i] == b[j], ascending, for ascending distinct ids a, b."""
     common = np.intersect1d(a, b)
     return np.stack([np.searchsorted(a, common), np.searchsorted(b, common)], 1).astype(np.int64)
+
+
+def fragment_mask(parent: np.ndarray, k: int, phi: float) -> np.ndarray:
+    """``_compiled.fragment_mask`` with the line through the k-th set pixel at angle phi."""
+    y, x = divmod(int(np.flatnonzero(parent)[k]), parent.shape[1])
+    rows, cols = np.arange(parent.shape[0])[:, None], np.arange(parent.shape[1])[None, :]
+    return parent & ((cols - x) * np.cos(phi) + (rows - y) * np.sin(phi) >= 0)

@@ -144,3 +144,19 @@ def test_common_indices_equal_intersect1d(seed):
     out = np.empty((min(len(a), len(b)), 2), dtype=np.int64)
     k = _compiled.common_indices(a, b, out)
     np.testing.assert_array_equal(out[:k], ref.common_indices(a, b).reshape(-1, 2))
+
+
+@given(seed=seeds)
+@settings(max_examples=30, deadline=None)
+def test_fragment_mask_equals_the_numpy_formula(seed):
+    rng = rng_of(seed)
+    parent = rng.random((24, 32)) < rng.uniform(0.05, 1.0)
+    parent[0, 0] = True                                # at least one pixel
+    for k in (0, int(rng.integers(np.count_nonzero(parent))), np.count_nonzero(parent) - 1):
+        phi = rng.uniform(0.0, 2.0 * np.pi)
+        out = np.empty_like(parent)
+        _compiled.fragment_mask(parent, k, float(np.cos(phi)), float(np.sin(phi)), out)
+        expected = ref.fragment_mask(parent, k, phi)
+        np.testing.assert_array_equal(out, expected)
+        y, x = divmod(int(np.flatnonzero(parent)[k]), 32)
+        assert out[y, x]                               # the line's own pixel is kept
