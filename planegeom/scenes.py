@@ -259,6 +259,8 @@ class Scene:
         ):
             object.__setattr__(self, name, _frozen(value, dtype))
         object.__setattr__(self, "ceiling_height", H)
+        # The furniture boxes' frames for ``free_space`` (derived, not a field).
+        object.__setattr__(self, "_furniture_frames", _box_frames(self.furniture_boxes, self.furniture_heights))
 
     @property
     def num_planes(self) -> int:
@@ -291,13 +293,9 @@ class Scene:
         from . import _compiled   # imports numba on first use
         X = _checks.as_float(points, "points", trailing=(3,))
         m = _checks.finite_scalar(margin, "margin", nonneg=True)
-        frames = self.__dict__.get("_furniture_frames")
-        if frames is None:   # computed once per scene
-            frames = _box_frames(self.furniture_boxes, self.furniture_heights)
-            object.__setattr__(self, "_furniture_frames", frames)
         free = np.empty(X.shape[:-1], dtype=bool)
-        _compiled.free_points(np.ascontiguousarray(X.reshape(-1, 3)), self.footprint, self.ceiling_height, m, *frames,
-                              free.reshape(-1))
+        _compiled.free_points(np.ascontiguousarray(X.reshape(-1, 3)), self.footprint, self.ceiling_height, m,
+                              *self._furniture_frames, free.reshape(-1))
         return free
 
 

@@ -4,6 +4,7 @@ unoptimised, for the tests to check the kernels against element by element."""
 import numpy as np
 
 from planegeom.scenes import _box_frames
+from planegeom.views import pixel_rays
 
 
 def inside_polygon(xy: np.ndarray, ring: np.ndarray) -> np.ndarray:
@@ -50,8 +51,7 @@ def free_space(scene, X: np.ndarray, margin: float) -> np.ndarray:
 def seen_counts(depth_a, depth_b, R, t, K, W, H, rel_tol=0.03, abs_tol=0.02) -> np.ndarray:
     """(n,) pixels of images a (n, H * W) whose surface point image b sees (``image_overlap``'s test),
     with R, t (n, 3, 3), (n, 3) camera b from camera a."""
-    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    rays = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(K).T
+    rays = pixel_rays(K, (W, H)).reshape(-1, 3)
     ok = np.isfinite(depth_a)
     Y = (rays @ np.swapaxes(R, -1, -2)) * np.where(ok, depth_a, 0.0)[..., None] + t[:, None, :]
     z = Y[..., 2]

@@ -8,7 +8,7 @@ from planegeom import Pose, _compiled
 from planegeom.problem import MP3D_K
 from planegeom.render import scale_intrinsics
 from planegeom.scenes import RoomConfig, _box_frames, _rectangle, generate_scene
-from planegeom.views import image_overlap
+from planegeom.views import image_overlap, pixel_rays
 from tests.planegeom import numpy_reference as ref
 from tests.strategies import rng_of, rotations, seeds
 
@@ -17,8 +17,7 @@ def _plane_depths(rng, R, t, K, W, H):
     """z-depths (n, H * W) of one random plane seen by cameras a and b = (R, t) a (n, H * W), with holes
     (inf), occluders in b (nearer) and cameras that see the plane's back or nothing."""
     n = len(R)
-    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    rays = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(K).T
+    rays = pixel_rays(K, (W, H)).reshape(-1, 3)
     normal = rng.normal(size=(n, 3)) * [0.3, 0.3, 1.0]
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     offset = rng.uniform(1.0, 6.0, n)
@@ -50,8 +49,7 @@ def test_seen_counts_equal_the_numpy_formula(seed):
     expected = ref.seen_counts(depth_a, depth_b, R, t, K, W, H)
     assert expected.max() > 0 and expected.min() < W * H
     out = np.empty(n, dtype=np.int64)
-    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    rays = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(K).T
+    rays = pixel_rays(K, (W, H)).reshape(-1, 3)
     _compiled.seen_counts(depth_a, depth_b, R, t, rays, K[0, 0], K[0, 2], K[1, 1], K[1, 2], W, H, 0.03, 0.02, out)
     np.testing.assert_array_equal(out, expected)
     # image_overlap averages both ways, for any memory layout of its inputs
