@@ -25,16 +25,17 @@ preset (masks at a lower resolution cover the same field of view, see ``render.s
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import json
 import pickle
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from multiprocessing import shared_memory
 
 import numpy as np
 
-from . import _checks, _version
+from . import _blocks, _checks, _version
 from .camera_pairs import CAMERA_PRESETS, CameraPairConfig, first_camera_candidates, sample_relative_poses
 from .dataset import GroundTruth, PairItem
 from .observe import (
@@ -476,27 +477,48 @@ def _generate_chunk(args) -> list[PairItem]:
 
 
 def _generate_block(args) -> tuple[str, int]:
-    """``_generate_chunk`` in a worker process, its items pickled into a new POSIX shared-memory block
-    (it outlives the worker's handle until the parent unlinks it): (block name, size in bytes).
-    Through the pool's pipe the parent would spend about twice the CPU time per pair receiving them
-    (about 75 kB each), which caps how many workers one parent can keep busy."""
-    data = pickle.dumps(_generate_chunk(args), protocol=pickle.HIGHEST_PROTOCOL)
-    block = shared_memory.SharedMemory(create=True, size=max(len(data), 1))
-    block.buf[:len(data)] = data
-    block.close()
-    return block.name, len(data)
+    """``_generate_chunk`` in a worker process, its items pickled into a shared-memory block
+    (``_blocks.write``; args end with the block the parent offers, or None)."""
+    *chunk_args, offer = args
+    return _blocks.write(pickle.dumps(_generate_chunk(chunk_args), protocol=pickle.HIGHEST_PROTOCOL), offer)
 
 
-def _take_block(handle: tuple[str, int], *, load: bool = True) -> list[PairItem] | None:
-    """The items of a ``_generate_block`` result (None when not ``load``), in the parent; the block is
-    freed."""
-    name, size = handle
-    block = shared_memory.SharedMemory(name=name)
-    try:
-        return pickle.loads(block.buf[:size]) if load else None
-    finally:
-        block.close()
-        block.unlink()
+def _parallel_chunks(preset: SyntheticPreset, seed: int, chunks: Iterator[list[int]], workers: int) -> Iterator[list[PairItem]]:
+    """The items of each index chunk, in order, made by ``workers`` processes. A bounded window of
+    chunks is in flight: deep enough that a slow room does not leave the other workers idle, shallow
+    with 640 x 480 images. Closing the iterator early waits for the chunks in flight (about a second);
+    every shared-memory block is freed on the way out, also after an error."""
+    import collections
+    import multiprocessing as mp
+
+    blocks = _blocks.BlockPool()
+    # An error stops the pool; a block a worker made but had not yet handed over is then freed by
+    # multiprocessing's resource tracker when the interpreter exits.
+    with mp.get_context("spawn").Pool(workers, _init_worker) as pool:
+        window: collections.deque = collections.deque()
+
+        def submit() -> bool:
+            chunk = next(chunks, None)
+            if chunk is not None:
+                offer = blocks.offer()
+                window.append((pool.apply_async(_generate_block, ((preset, seed, chunk, offer),)), offer))
+            return chunk is not None
+
+        try:
+            for _ in range((2 if preset.rgb else 8) * workers):
+                if not submit():
+                    break
+            while window:
+                task, offer = window.popleft()
+                items = blocks.take(task.get(), offer)
+                submit()
+                yield items
+        finally:
+            for task, offer in window:
+                task.wait()
+                if task.successful():
+                    blocks.take(task.get(), offer, load=False)
+            blocks.close()
 
 
 def _chunk_step(preset: SyntheticPreset) -> int:
@@ -535,15 +557,9 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
                 out.extend(generate_pair(preset, seed, i, cache=cache) for i in chunk)
                 bar.update(len(chunk))
         else:
-            import multiprocessing as mp
-
-            # An error stops the pool; blocks already made are then freed by multiprocessing's resource
-            # tracker when the interpreter exits.
-            with mp.get_context("spawn").Pool(workers, _init_worker) as pool:
-                for handle in pool.imap(_generate_block, [(preset, seed, c) for c in chunks]):
-                    items = _take_block(handle)
-                    out.extend(items)
-                    bar.update(len(items))
+            for items in _parallel_chunks(preset, seed, iter(chunks), workers):
+                out.extend(items)
+                bar.update(len(items))
     finally:
         bar.close()
     return out
@@ -553,7 +569,8 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
     """An endless stream of pairs ``start, start + 1, ...`` of (preset, seed), for training; with
     ``workers`` > 1 the pairs are made by processes, in chunks of whole rooms, and arrive in order
     (the same items as serially). Closing a parallel stream waits for the chunks in flight (about a
-    second) and frees their shared-memory blocks (``_generate_block``)."""
+    second) and frees the shared-memory blocks that carried them (``_blocks``); a parallel stream still
+    open when the interpreter exits is closed then."""
     preset = get_preset(preset) if isinstance(preset, str) else preset
     _checks.integer(workers, "workers", minimum=1)
     _checks.integer(start, "start", minimum=0)
@@ -563,25 +580,28 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
         while True:
             yield generate_pair(preset, seed, i, cache=cache)
             i += 1
-    import collections
-    import multiprocessing as mp
+    runs = _closed_at_exit(_parallel_chunks(preset, seed, (list(c) for c in _chunks(start, None, _chunk_step(preset))),
+                                            workers))
+    for items in runs:
+        yield from items
 
-    chunks = _chunks(start, None, _chunk_step(preset))
-    with mp.get_context("spawn").Pool(workers, _init_worker) as pool:
 
-        def submit():
-            return pool.apply_async(_generate_block, ((preset, seed, list(next(chunks))),))
+#: Parallel runs of open streams (``_closed_at_exit``).
+_open_runs: weakref.WeakSet = weakref.WeakSet()
 
-        # A bounded window of chunks in flight (Pool.imap would drain the endless iterator): deep enough
-        # that a slow room does not leave the other workers idle, shallow with 640 x 480 images.
-        window = collections.deque(submit() for _ in range((2 if preset.rgb else 8) * workers))
-        try:
-            while True:
-                items = _take_block(window.popleft().get())
-                window.append(submit())
-                yield from items
-        finally:
-            for pending in window:
-                pending.wait()
-                if pending.successful():
-                    _take_block(pending.get(), load=False)
+
+def _closed_at_exit(run: Iterator) -> Iterator:
+    """``run`` (a ``_parallel_chunks`` iterator), to be closed when the interpreter exits with it still
+    open. That runs before multiprocessing's own exit handler stops the pool; after it, the run's
+    clean-up would wait forever for the chunks in flight."""
+    import multiprocessing.util  # noqa: F401  (registers multiprocessing's exit handler; the last registered runs first)
+
+    atexit.unregister(_close_open_runs)
+    atexit.register(_close_open_runs)
+    _open_runs.add(run)
+    return run
+
+
+def _close_open_runs() -> None:
+    for run in list(_open_runs):
+        run.close()

@@ -191,6 +191,53 @@ def test_parallel_generation_leaves_no_shared_memory_blocks():
     assert _shared_blocks() - before == set()
 
 
+_OPEN_STREAM_AT_EXIT = """
+import itertools
+from planegeom.synthetic import stream
+if __name__ == "__main__":
+    s = stream("scannet-train", seed=3, workers=2)
+    print(len(list(itertools.islice(s, 20))), flush=True)
+"""
+
+
+@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to list shared-memory blocks in")
+def test_a_parallel_stream_left_open_does_not_hang_the_interpreter_at_exit(tmp_path):
+    # Without closing the stream first, its clean-up at exit would wait for chunks from a stopped pool.
+    import subprocess
+    import sys
+
+    script = tmp_path / "open_stream.py"
+    script.write_text(_OPEN_STREAM_AT_EXIT)
+    before = _shared_blocks()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240, env=env)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "20"
+    assert "leaked" not in done.stderr
+    assert _shared_blocks() - before == set()
+
+
+def test_a_parallel_run_reuses_its_shared_memory_blocks(monkeypatch):
+    # 24 chunks of 16 pairs through a window of 16 chunks (8 per worker): the blocks of the first window
+    # carry the rest (a chunk larger than its block gets a new one, and the smaller block is freed).
+    from planegeom import _blocks
+
+    used, offered = [], []
+    take = _blocks.BlockPool.take
+
+    def spy(self, handle, offer, *, load=True):
+        used.append(handle[0])
+        offered.append(offer)
+        return take(self, handle, offer, load=load)
+
+    monkeypatch.setattr(_blocks.BlockPool, "take", spy)
+    items = generate("scannet-train", 24 * 16, seed=3, workers=2)
+    assert len(items) == 384 and len(used) == 24
+    assert offered[:16] == [None] * 16 and all(o is not None for o in offered[16:])
+    reused = sum(o is not None and o[0] == u for o, u in zip(offered, used))
+    assert reused >= 4 and len(set(used)) == 16 + (8 - reused)
+
+
 def test_chunks_split_at_room_boundaries():
     from planegeom.synthetic import _chunk_step, _chunks
 

@@ -1,0 +1,89 @@
+"""Reused POSIX shared-memory blocks that carry a parallel run's pickled chunks from its worker
+processes to the parent.
+
+A block made for each chunk costs a page fault per 4 kB page on both sides, the worker's with the page
+zeroed: about 2.5 ms to make and fill a training stream's 2.6 MB chunk and 2.8 ms to map, read and
+free it, against 0.8 ms to reopen and fill a block made before and 0.07 ms to read one the parent
+keeps mapped. So the parent keeps the blocks it has read mapped and offers each new task a free one
+(``BlockPool.offer``); a worker writes into the offered block when the chunk fits and makes a larger
+one when it does not (``write``), and the parent then frees the smaller one. Workers keep no mapping
+between tasks, so a freed block is gone from every process. Python's pool passes the parent only the
+block's name and the chunk's size (through its result pipe the parent would spend about twice the CPU
+time per pair receiving the pickle itself).
+"""
+
+from __future__ import annotations
+
+import pickle
+from multiprocessing import shared_memory
+
+#: A new block holds its chunk plus this share of headroom (chunks of one preset vary by about 1.5x),
+#: rounded up to whole 64 kB.
+_HEADROOM = 1.25
+_ROUND = 1 << 16
+
+
+def _block_size(nbytes: int) -> int:
+    return max(1, -(-int(nbytes * _HEADROOM) // _ROUND)) * _ROUND
+
+
+def write(data: bytes, offer: tuple[str, int] | None) -> tuple[str, int]:
+    """In a worker: put ``data`` into the offered block (name, size in bytes) when it fits, else into a
+    new block (which outlives this process's handle until the parent frees it). Returns (name of the
+    block used, len(data))."""
+    if offer is not None and len(data) <= offer[1]:
+        block = shared_memory.SharedMemory(name=offer[0])
+    else:
+        block = shared_memory.SharedMemory(create=True, size=_block_size(len(data)))
+    try:
+        block.buf[:len(data)] = data
+    finally:
+        block.close()
+    return block.name, len(data)
+
+
+class BlockPool:
+    """The parent's side: the blocks it has read (kept mapped) and which of them are free."""
+
+    def __init__(self):
+        self._mapped: dict[str, shared_memory.SharedMemory] = {}
+        self._sizes: dict[str, int] = {}
+        self._free: list[str] = []
+
+    def offer(self) -> tuple[str, int] | None:
+        """A free block for the next task, as (name, size in bytes), or None when there is none."""
+        if not self._free:
+            return None
+        name = self._free.pop()
+        return name, self._sizes[name]
+
+    def take(self, handle: tuple[str, int], offer: tuple[str, int] | None, *, load: bool = True):
+        """The object pickled in ``handle`` (a ``write`` result for a task given ``offer``), or None
+        when not ``load``; the block is then free again. An offered block the task did not use (too
+        small) is freed for good."""
+        name, size = handle
+        if offer is not None and offer[0] != name:
+            self._release(offer[0])
+        if name not in self._mapped:
+            self._mapped[name] = block = shared_memory.SharedMemory(name=name)
+            self._sizes[name] = block.size
+        try:
+            if load:
+                with self._mapped[name].buf[:size] as view:
+                    return pickle.loads(view)
+            return None
+        finally:
+            self._free.append(name)
+
+    def _release(self, name: str) -> None:
+        block = self._mapped.pop(name)
+        del self._sizes[name]
+        if name in self._free:
+            self._free.remove(name)
+        block.close()
+        block.unlink()
+
+    def close(self) -> None:
+        """Free every block (call once no task holds one)."""
+        for name in list(self._mapped):
+            self._release(name)
