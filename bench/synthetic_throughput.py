@@ -6,7 +6,9 @@ machine's CPUs (``workers``, by default 2, one per CPU of the reference machine)
 in a process pinned to one CPU; each training stream (by default all four: ``mp3d-train`` and
 ``scannet-train`` with oracle matching, ``mp3d-realistic-train`` and ``scannet-realistic-train`` with the
 Sinkhorn matcher, the ones ``planegeom train`` reads) is timed serially (pinned) and with ``workers`` processes
-(``planegeom.synthetic.stream(..., workers=N)``), after a warm-up that imports and starts everything.
+(``planegeom.synthetic.stream(..., workers=N)``), after a warm-up that imports and starts everything;
+beside a parallel stream's rate go its CPU time per pair and how busy its least busy worker was, which
+tell a slow host (more CPU time per pair) from a waiting worker.
 ``run_stage_times`` splits one preset's time per pair into its stages (the room, ray casting, screening,
 ground truth, the rest of the camera-pair search, the observation models), in a pinned process.
 """
@@ -28,16 +30,42 @@ TARGETS = {"test set, one core (pairs/s)": 1000 / 60, "training stream (pairs/s)
 TRAINING_STREAMS = ("mp3d-train", "mp3d-realistic-train", "scannet-train", "scannet-realistic-train")
 
 
-def _stream_rate(preset: str, pairs: int, workers: int, seed: int) -> float:
+def _cpu_seconds(pid: int) -> float | None:
+    """User plus system CPU seconds that process ``pid`` has used so far (Linux ``/proc``), or None
+    where that cannot be read."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _stream_rate(preset: str, pairs: int, workers: int, seed: int) -> tuple[float, dict]:
+    """(pairs per second, diagnostics) of ``pairs`` pairs of the stream after its warm-up. With
+    workers (on Linux), the diagnostics are the CPU time the stream cost per pair (its workers and this
+    process) and the share of the timed window that its least busy worker spent computing: a slow
+    window with busy workers took more CPU time per pair (the same work ran slower), one with an idle
+    worker had a worker waiting."""
+    import multiprocessing as mp
+
     s = stream(preset, seed, workers=workers)
     for _ in range(min(pairs // 10, 16 * workers)):  # warm-up: start the workers, fill the window
         next(s)
-    start = time.perf_counter()
+    kids = [p.pid for p in mp.active_children()] if workers > 1 else []
+    kid_start = [_cpu_seconds(pid) for pid in kids]
+    cpu_start, start = time.process_time(), time.perf_counter()
     for _ in range(pairs):
         next(s)
-    rate = pairs / (time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
+    kid_cpu = [None if a is None or (b := _cpu_seconds(pid)) is None else b - a for pid, a in zip(kids, kid_start)]
     s.close()
-    return rate
+    diagnostics = {}
+    if kids and None not in kid_cpu:
+        diagnostics = {"CPU per pair (ms)": 1e3 * (sum(kid_cpu) + cpu) / pairs,
+                       "least busy worker (%)": 100 * min(kid_cpu) / wall}
+    return pairs / wall, diagnostics
 
 
 def run_synthetic_throughput(*, test_preset: str = "mp3d-like", test_pairs: int = 200,
@@ -48,14 +76,16 @@ def run_synthetic_throughput(*, test_preset: str = "mp3d-like", test_pairs: int 
     # Parallel streams first, before this process pins itself (its workers inherit the affinity).
     if workers > 1:
         for preset in train_presets:
-            report[f"{preset} stream, {workers} workers (pairs/s)"] = _stream_rate(preset, train_pairs, workers, seed)
+            name = f"{preset} stream, {workers} workers"
+            report[f"{name} (pairs/s)"], diagnostics = _stream_rate(preset, train_pairs, workers, seed)
+            report.update({f"{name}: {key}": value for key, value in diagnostics.items()})
     with _one_core() as report["pinning"]:
         generate(test_preset, 5, seed + 1)  # warm-up
         start = time.perf_counter()
         generate(test_preset, test_pairs, seed)
         report["test set, one core (pairs/s)"] = test_pairs / (time.perf_counter() - start)
         for preset in train_presets:
-            report[f"{preset} stream, one core (pairs/s)"] = _stream_rate(preset, train_pairs, 1, seed)
+            report[f"{preset} stream, one core (pairs/s)"] = _stream_rate(preset, train_pairs, 1, seed)[0]
     return report
 
 
@@ -73,13 +103,15 @@ def _one_core():
 
 def format_synthetic_report(report: dict) -> str:
     lines = [f"synthetic benchmark throughput ({report['cpus']} CPUs; serial runs {report['pinning']})"]
+    width = max((len(k) for k in report if k not in ("cpus", "pinning")), default=0)
     for key, value in report.items():
         if key in ("cpus", "pinning"):
             continue
         # The stream target holds for a stream with workers (the issue asks one core of the test set
         # alone); a one-core stream's rate is its cost per pair, shown without a target.
         target = TARGETS.get(key) or (TARGETS["training stream (pairs/s)"] if " workers (pairs/s)" in key else None)
-        lines.append(f"  {key:<50} {value:9.1f}" + (f"   target >= {target:.1f}" if target else ""))
+        digits = 2 if key.endswith("(ms)") else 1
+        lines.append(f"  {key:<{width}} {value:9.{digits}f}" + (f"   target >= {target:.1f}" if target else ""))
     return "\n".join(lines)
 
 

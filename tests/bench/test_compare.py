@@ -57,9 +57,28 @@ def test_synthbench_reports_rates():
     assert "target" not in format_synthetic_report(report).splitlines()[-1]   # a one-core stream: no target
     # The stream target is shown beside streams with workers; the test set's beside the test set.
     lines = format_synthetic_report({"cpus": 2, "pinning": "pinned", "mp3d-train stream, 2 workers (pairs/s)": 600.0,
+                                     "scannet-realistic-train stream, 2 workers: CPU per pair (ms)": 3.1,
                                      "test set, one core (pairs/s)": 20.0,
                                      "mp3d-train stream, one core (pairs/s)": 300.0}).splitlines()
-    assert lines[1].endswith("target >= 500.0") and lines[2].endswith("target >= 16.7") and "target" not in lines[3]
+    assert lines[1].endswith("target >= 500.0") and lines[3].endswith("target >= 16.7") and "target" not in lines[4]
+    assert lines[2].endswith(" 3.10")                    # a diagnostic in ms: no target, two decimals
+    assert len({len(line.split("   target")[0]) for line in lines[1:]}) == 1   # the values line up
+
+
+def test_stream_diagnostics_account_for_the_workers_cpu_time():
+    import os
+
+    from bench.synthetic_throughput import _cpu_seconds, _stream_rate
+
+    assert _cpu_seconds(os.getpid()) > 0
+    assert _cpu_seconds(2**22 + 12345) is None          # beyond Linux's largest pid: no such process
+    if not os.path.exists(f"/proc/{os.getpid()}/stat"):
+        pytest.skip("no /proc to read CPU times from")
+    rate, diag = _stream_rate("scannet-train", 160, 2, 0)
+    assert rate > 0 and set(diag) == {"CPU per pair (ms)", "least busy worker (%)"}
+    # Two workers of a CPU-bound stream: about a CPU each, at 0.3 ms to a few ms of CPU per pair.
+    assert 0.2 < diag["CPU per pair (ms)"] < 50 and 10 < diag["least busy worker (%)"] <= 105
+    assert _stream_rate("scannet-train", 8, 1, 0)[1] == {}
 
 
 def test_stage_times_sum_to_the_total():
