@@ -2,14 +2,15 @@
 processes to the parent.
 
 A block made for each chunk costs a page fault per 4 kB page on both sides, the worker's with the page
-zeroed: about 2.5 ms to make and fill a training stream's 2.6 MB chunk and 2.8 ms to map, read and
-free it, against 0.8 ms to reopen and fill a block made before and 0.07 ms to read one the parent
-keeps mapped. So the parent keeps the blocks it has read mapped and offers each new task a free one
-(``BlockPool.offer``); a worker writes into the offered block when the chunk fits and makes a larger
-one when it does not (``write``), and the parent then frees the smaller one. Workers keep no mapping
-between tasks, so a freed block is gone from every process. Python's pool passes the parent only the
-block's name and the chunk's size (through its result pipe the parent would spend about twice the CPU
-time per pair receiving the pickle itself).
+zeroed: making and filling one for a 2.3 MB ``mp3d-realistic-train`` chunk took 2.3 to 2.7 ms against
+0.8 to 0.9 ms to reopen and fill a block made before, and the parent spent 0.5 ms mapping and freeing
+a new block against nothing for one it keeps mapped (timed in one process on one core). So the
+parent keeps the blocks it has read mapped and offers each new task a free one (``BlockPool.offer``);
+a worker writes into the offered block when the chunk fits and makes a larger one when it does not
+(``write``), and the parent then frees the smaller one. Workers keep no mapping between tasks, so a
+freed block is gone from every process. Python's pool passes the parent only the block's name and
+the chunk's size (through its result pipe the parent would spend about twice the CPU time per pair
+receiving the pickle itself).
 """
 
 from __future__ import annotations

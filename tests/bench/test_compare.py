@@ -74,10 +74,11 @@ def test_stream_diagnostics_account_for_the_workers_cpu_time():
     assert _cpu_seconds(2**22 + 12345) is None          # beyond Linux's largest pid: no such process
     if not os.path.exists(f"/proc/{os.getpid()}/stat"):
         pytest.skip("no /proc to read CPU times from")
-    rate, diag = _stream_rate("scannet-train", 160, 2, 0)
+    rate, diag = _stream_rate("scannet-train", 480, 2, 0)
     assert rate > 0 and set(diag) == {"CPU per pair (ms)", "least busy worker (%)"}
-    # Two workers of a CPU-bound stream: about a CPU each, at 0.3 ms to a few ms of CPU per pair.
-    assert 0.2 < diag["CPU per pair (ms)"] < 50 and 10 < diag["least busy worker (%)"] <= 105
+    # Two workers of a CPU-bound stream: about a CPU each (CPU times come in 10 ms ticks, a few % of
+    # the window), at 0.3 ms to a few ms of CPU per pair.
+    assert 0.2 < diag["CPU per pair (ms)"] < 50 and 10 < diag["least busy worker (%)"] <= 110
     assert _stream_rate("scannet-train", 8, 1, 0)[1] == {}
 
 

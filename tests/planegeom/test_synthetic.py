@@ -209,7 +209,12 @@ def test_a_parallel_stream_left_open_does_not_hang_the_interpreter_at_exit(tmp_p
     script = tmp_path / "open_stream.py"
     script.write_text(_OPEN_STREAM_AT_EXIT)
     before = _shared_blocks()
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    from pathlib import Path
+
+    import planegeom
+
+    root = str(Path(planegeom.__file__).resolve().parents[1])   # this checkout, installed or not
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240, env=env)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "20"
