@@ -48,7 +48,6 @@ class BlockPool:
 
     def __init__(self):
         self._mapped: dict[str, shared_memory.SharedMemory] = {}
-        self._sizes: dict[str, int] = {}
         self._free: list[str] = []
 
     def offer(self) -> tuple[str, int] | None:
@@ -56,7 +55,7 @@ class BlockPool:
         if not self._free:
             return None
         name = self._free.pop()
-        return name, self._sizes[name]
+        return name, self._mapped[name].size
 
     def take(self, handle: tuple[str, int], offer: tuple[str, int] | None, *, load: bool = True):
         """The object pickled in ``handle`` (a ``write`` result for a task given ``offer``), or None
@@ -66,8 +65,7 @@ class BlockPool:
         if offer is not None and offer[0] != name:
             self._release(offer[0])
         if name not in self._mapped:
-            self._mapped[name] = block = shared_memory.SharedMemory(name=name)
-            self._sizes[name] = block.size
+            self._mapped[name] = shared_memory.SharedMemory(name=name)
         try:
             if load:
                 with self._mapped[name].buf[:size] as view:
@@ -78,13 +76,11 @@ class BlockPool:
 
     def _release(self, name: str) -> None:
         block = self._mapped.pop(name)
-        del self._sizes[name]
-        if name in self._free:
-            self._free.remove(name)
         block.close()
         block.unlink()
 
     def close(self) -> None:
         """Free every block (call once no task holds one)."""
+        self._free.clear()
         for name in list(self._mapped):
             self._release(name)

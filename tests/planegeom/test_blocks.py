@@ -13,6 +13,16 @@ def _blocks_on_disk() -> set[str]:
     return set(os.listdir("/dev/shm"))
 
 
+@pytest.fixture
+def pool():
+    """A BlockPool, closed after the test, which must then have left no block behind."""
+    before = _blocks_on_disk()
+    pool = _blocks.BlockPool()
+    yield pool
+    pool.close()
+    assert _blocks_on_disk() - before == set()
+
+
 def _payload(n: int) -> bytes:
     return pickle.dumps({"x": np.arange(n, dtype=np.float64), "tag": n}, protocol=pickle.HIGHEST_PROTOCOL)
 
@@ -23,40 +33,28 @@ def test_block_size_holds_the_chunk_with_headroom():
         assert size % _blocks._ROUND == 0 and size >= n * _blocks._HEADROOM
 
 
-def test_a_freed_block_is_offered_again_and_reused():
-    before = _blocks_on_disk()
-    pool = _blocks.BlockPool()
-    try:
-        assert pool.offer() is None                       # nothing to offer before a first chunk
-        handle = _blocks.write(_payload(100), None)
-        assert pool.take(handle, None)["tag"] == 100
-        offer = pool.offer()
-        assert offer[0] == handle[0] and offer[1] >= handle[1]
-        again = _blocks.write(_payload(90), offer)          # fits: written into the same block
-        assert again[0] == handle[0]
-        out = pool.take(again, offer)
-        assert out["tag"] == 90 and out["x"].tobytes() == np.arange(90, dtype=np.float64).tobytes()
-        assert pool.offer() == offer and pool.offer() is None
-    finally:
-        pool.close()
-    assert _blocks_on_disk() - before == set()
+def test_a_freed_block_is_offered_again_and_reused(pool):
+    assert pool.offer() is None                       # nothing to offer before a first chunk
+    handle = _blocks.write(_payload(100), None)
+    assert pool.take(handle, None)["tag"] == 100
+    offer = pool.offer()
+    assert offer[0] == handle[0] and offer[1] >= handle[1]
+    again = _blocks.write(_payload(90), offer)          # fits: written into the same block
+    assert again[0] == handle[0]
+    out = pool.take(again, offer)
+    assert out["tag"] == 90 and out["x"].tobytes() == np.arange(90, dtype=np.float64).tobytes()
+    assert pool.offer() == offer and pool.offer() is None
 
 
-def test_a_block_too_small_is_replaced_and_freed():
-    before = _blocks_on_disk()
-    pool = _blocks.BlockPool()
-    try:
-        small = _blocks.write(_payload(10), None)
-        pool.take(small, None)
-        offer = pool.offer()
-        big = _blocks.write(_payload(100_000), offer)      # 800 kB do not fit the 64 kB block
-        assert big[0] != small[0] and small[0].lstrip("/") in _blocks_on_disk()
-        assert pool.take(big, offer)["tag"] == 100_000
-        assert small[0].lstrip("/") not in _blocks_on_disk()    # freed once the parent took the chunk
-        assert pool.offer()[0] == big[0] and pool.offer() is None
-    finally:
-        pool.close()
-    assert _blocks_on_disk() - before == set()
+def test_a_block_too_small_is_replaced_and_freed(pool):
+    small = _blocks.write(_payload(10), None)
+    pool.take(small, None)
+    offer = pool.offer()
+    big = _blocks.write(_payload(100_000), offer)      # 800 kB do not fit the 64 kB block
+    assert big[0] != small[0] and small[0].lstrip("/") in _blocks_on_disk()
+    assert pool.take(big, offer)["tag"] == 100_000
+    assert small[0].lstrip("/") not in _blocks_on_disk()    # freed once the parent took the chunk
+    assert pool.offer()[0] == big[0] and pool.offer() is None
 
 
 def test_close_frees_blocks_still_offered_and_those_not_loaded():
