@@ -36,6 +36,33 @@ ensure_libusb() {
     have_libusb || die "libusb-1.0-0 was installed but libusb-1.0.so.0 is still not found by the dynamic linker"
 }
 
+free_mib() { df -Pm "$1" 2>/dev/null | awk 'NR == 2 {print $4}'; }
+device_of() { df -P "$1" 2>/dev/null | awk 'NR == 2 {print $1}'; }
+
+warn_if_short_of_disk() {
+    # A full disk shows up later as unrelated-looking test failures (a checkpoint that cannot be
+    # written, tmp_path errors), so say it up front. The environment takes about 2.3 GB, and one
+    # test run writes about 1.3 GB of temporary files.
+    local tmp=${TMPDIR:-/tmp} need_env=0 need_tmp=0
+    [ -x "$VENV/bin/python" ] || need_env=2500
+    [ "$job" = test ] && need_tmp=1500
+    if [ "$(device_of .)" = "$(device_of "$tmp")" ]; then
+        check_free . $((need_env + need_tmp))
+    else
+        check_free . "$need_env"
+        check_free "$tmp" "$need_tmp"
+    fi
+}
+
+check_free() {
+    local free
+    free=$(free_mib "$1")
+    if [ -n "$free" ] && [ "$2" -gt 0 ] && [ "$free" -lt "$2" ]; then
+        echo "run.sh: warning: only $free MiB free on the disk that holds $1; this job needs about $2 MiB" >&2
+    fi
+    return 0
+}
+
 pip_install() {
     # pip, without the noise of local index locations that do not exist on this machine.
     local log status=0
@@ -79,6 +106,7 @@ case "$job" in
     *) die "usage: ./run.sh main|test|setup [extra arguments] (got '${job}')" ;;
 esac
 
+warn_if_short_of_disk
 ensure_libusb
 ensure_venv
 
