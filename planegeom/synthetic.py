@@ -55,7 +55,7 @@ from .pose import Pose
 from .problem import MP3D_K, PairProblem
 from .scenes import RoomConfig, generate_scene
 from .render import scale_intrinsics
-from .views import image_overlap, pair_ground_truth, shared_planes
+from .views import _views_cannot_overlap, image_overlap, pair_ground_truth, shared_planes
 
 __all__ = ["SyntheticPreset", "PRESETS", "get_preset", "generate", "generate_pair", "stream", "preset_meta"]
 
@@ -305,6 +305,11 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
     K_fine = scale_intrinsics(MP3D_K, preset.resolution)
     K_screen = scale_intrinsics(MP3D_K, preset.screen_resolution)
     lo, hi = preset.overlap_range
+    # Candidates whose overlap must be 0 fail the window (when it excludes 0): they need no render.
+    blind = np.zeros(len(w1), dtype=bool)
+    if lo > 0 and len(w1):
+        bounds = np.stack([scene.vertices.min(axis=0), scene.vertices.max(axis=0)])
+        blind = _views_cannot_overlap(w1.R, w1.t, w2.R, w2.t, K_screen, preset.screen_resolution, bounds)
     first = np.searchsorted(attempt, np.arange(A + 1))       # candidates of pose a: first[a] .. first[a + 1] - 1
     nxt = first[:-1].copy()                                   # next unscreened candidate of each pose
     passed = [[] for _ in range(A)]                           # screened candidates that passed, not yet fine-checked
@@ -348,8 +353,9 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
                                        overlap=overlaps[j])
                 if gt.matches.shape[0] >= preset.min_matches:
                     result[a] = gt
-        if to_screen:
-            k = np.array(to_screen)
+        k = np.array(to_screen, dtype=np.int64)
+        k = k[~blind[k]]
+        if k.size:
             ids1, depth1, ids2, depth2 = screen = _render_pairs(renderer, w1[k], w2[k], preset.screen_resolution)
             ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches
             overlap = np.zeros(k.size)
@@ -551,7 +557,7 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
     bar = tqdm(total=n, desc=f"generate {preset.name}", unit="pair", disable=not progress, leave=False)
     out: list[PairItem] = []
     try:
-        if workers == 1:
+        if workers == 1 or not chunks:   # no chunk: no pool to start
             cache = _RoomCache()
             for chunk in chunks:
                 out.extend(generate_pair(preset, seed, i, cache=cache) for i in chunk)

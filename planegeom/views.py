@@ -16,7 +16,7 @@ from . import _checks
 from .planes import DEFAULT_RANK_TOL, PlaneSet, _normal_rank
 from .pose import Pose
 
-__all__ = ["visible_planes", "shared_planes", "image_overlap", "PairGroundTruth",
+__all__ = ["visible_planes", "shared_planes", "image_overlap", "views_cannot_overlap", "PairGroundTruth",
            "pair_ground_truth", "pixel_rays"]
 
 
@@ -94,6 +94,77 @@ def image_overlap(depth1, depth2, cam2_from_cam1: Pose, K, *, rel_tol: float = 0
     _compiled.seen_counts(b, a, Rt, back, *camera, rev)
     overlap = 0.5 * (fwd / a.shape[1] + rev / a.shape[1])
     return float(overlap[0]) if lead == () else overlap.reshape(lead)
+
+
+def views_cannot_overlap(world_from_cam1: Pose, world_from_cam2: Pose, K, size, bounds) -> np.ndarray:
+    """(...) True where ``image_overlap`` of the two views is 0 for any scene inside ``bounds``.
+
+    world_from_cam1, world_from_cam2: cameras of one batch shape (...); K: (3, 3) intrinsics of the
+    images, of ``size`` = (W, H) pixels; bounds: (2, 3) lowest and highest corner of a box holding the
+    scene (metres, world frame). A camera sees only points of its pyramid: apex at the camera, edges
+    along its corner pixels' rays, cut at the box's farthest z-depth. Where one face plane of the other
+    camera's image pyramid (left, right, top, bottom, or image plane) has all five corners of that
+    pyramid outside it, with a pixel and a centimetre to spare, no point of the first image can be
+    counted as seen in the second; when that holds both ways the overlap is 0. False does not mean
+    the views overlap. This lets screening skip rendering such pairs.
+    """
+    for name, pose in (("world_from_cam1", world_from_cam1), ("world_from_cam2", world_from_cam2)):
+        if not isinstance(pose, Pose):
+            raise ValueError(f"{name}: expected a Pose, got {type(pose).__name__}")
+    if world_from_cam1.shape != world_from_cam2.shape:
+        raise ValueError(f"world_from_cam1, world_from_cam2: expected one batch shape, got {world_from_cam1.shape} "
+                         f"and {world_from_cam2.shape}")
+    K = _checks.intrinsics(K)
+    if (not isinstance(size, (tuple, list)) or len(size) != 2
+            or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in size)):
+        raise ValueError(f"size: expected two positive integers (width, height), got {size!r}")
+    box = _checks.as_float(bounds, "bounds", trailing=(2, 3))
+    if box.shape != (2, 3) or np.any(box[0] > box[1]):
+        raise ValueError(f"bounds: expected (2, 3) lowest and highest corners, lowest <= highest, got {box.tolist()}")
+    lead = world_from_cam1.shape
+    blind = _views_cannot_overlap(world_from_cam1.R.reshape(-1, 3, 3), world_from_cam1.t.reshape(-1, 3),
+                                  world_from_cam2.R.reshape(-1, 3, 3), world_from_cam2.t.reshape(-1, 3),
+                                  K, (int(size[0]), int(size[1])), box)
+    return blind.reshape(lead)
+
+
+#: Corners (8, 3) of a box as indices into its (lowest, highest) rows, one per axis.
+_BOX_CORNERS = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
+#: Slack of ``views_cannot_overlap``: far more than the rounding of the overlap's own arithmetic.
+_BLIND_MARGIN_PX, _BLIND_MARGIN_M = 1.0, 0.01
+
+
+def _views_cannot_overlap(R1, t1, R2, t2, K, size, box) -> np.ndarray:
+    """``views_cannot_overlap`` of cameras (B, 3, 3), (B, 3) each, unchecked."""
+    W, H = size
+    corners = box[_BOX_CORNERS, [0, 1, 2]]
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    u, v = np.array([0.0, W - 1.0, 0.0, W - 1.0]), np.array([0.0, 0.0, H - 1.0, H - 1.0])
+    y = (v - cy) / fy
+    rays = np.stack([(u - cx - skew * y) / fx, y, np.ones(4)])   # (3, 4) K^-1 [u, v, 1] of the corner pixels
+    bounds_px = (-0.5 - _BLIND_MARGIN_PX, W - 0.5 + _BLIND_MARGIN_PX, -0.5 - _BLIND_MARGIN_PX, H - 0.5 + _BLIND_MARGIN_PX)
+    return (_outside_image(R1, t1, R2, t2, K, rays, corners, bounds_px)
+            & _outside_image(R2, t2, R1, t1, K, rays, corners, bounds_px))
+
+
+
+def _outside_image(Ra, ta, Rb, tb, K, rays, corners, bounds_px) -> np.ndarray:
+    """(B,) True where camera a's pyramid (``views_cannot_overlap``) lies outside one face plane of
+    camera b's image pyramid."""
+    za = Ra[:, :, 2]                                             # camera a's optical axis in the world
+    zmax = np.maximum((za @ corners.T).max(axis=1) - (za * ta).sum(axis=1) + _BLIND_MARGIN_M, 0.0)
+    # The pyramid's corners in camera b, times K: p = K Rb^T (Ra c + ta - tb), c = 0 or zmax * ray.
+    KRbT = K @ np.swapaxes(Rb, -1, -2)
+    apex = (KRbT @ (ta - tb)[:, :, None])[:, :, 0]
+    p = np.empty((len(ta), 3, 5))
+    p[:, :, 0] = apex
+    np.matmul(KRbT @ Ra, rays, out=p[:, :, 1:])
+    p[:, :, 1:] *= zmax[:, None, None]
+    p[:, :, 1:] += apex[:, :, None]
+    u, v, z = p[:, 0], p[:, 1], p[:, 2]                          # u / z, v / z: the pixel
+    lo_u, hi_u, lo_v, hi_v = bounds_px
+    return ((z < 0).all(1) | (u < lo_u * z).all(1) | (u > hi_u * z).all(1)
+            | (v < lo_v * z).all(1) | (v > hi_v * z).all(1))
 
 
 @dataclass(frozen=True, eq=False)

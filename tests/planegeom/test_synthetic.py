@@ -243,6 +243,14 @@ def test_a_parallel_run_reuses_its_shared_memory_blocks(monkeypatch):
     assert reused >= 4 and len(set(used)) == 16 + (8 - reused)
 
 
+def test_no_pairs_start_no_pool(monkeypatch):
+    def no_pool(*args):
+        raise AssertionError("a pool was started for no pairs")
+
+    monkeypatch.setattr(synthetic, "_parallel_chunks", no_pool)
+    assert generate("scannet-train", 0, seed=3, workers=2) == []
+
+
 def test_chunks_split_at_room_boundaries():
     from planegeom.synthetic import _chunk_step, _chunks
 
@@ -282,22 +290,30 @@ def _screen_everything(preset, scene, renderer, w1, w2, keep_draw, attempt, A, w
 @pytest.mark.parametrize("name, changes", [("mp3d-train", {}), ("scannet-train", {"resolution": (64, 48)}),
                                            ("mp3d-like", {"pairs_per_room": 3})])
 def test_lazy_screening_keeps_the_pairs_of_screening_every_candidate(monkeypatch, name, changes):
-    # _screen_block renders a candidate only when its outcome can matter; the pairs must be those that
-    # screening every candidate of the block gives, in the same order.
+    # _screen_block renders a candidate only when its outcome can matter, and not at all when its views
+    # cannot overlap; the pairs must be those that screening every candidate of the block gives, in the
+    # same order.
     import planegeom.synthetic as synthetic
 
     preset = get_preset(name).replace(**changes)
-    blocks = []
+    blocks, blind = [], []
 
     def recording(*args):
         out = original(*args)
         blocks.append((args, out))
         return out
 
-    original = synthetic._screen_block
+    def recording_blind(*args):
+        out = original_blind(*args)
+        blind.append(out)
+        return out
+
+    original, original_blind = synthetic._screen_block, synthetic._views_cannot_overlap
     monkeypatch.setattr(synthetic, "_screen_block", recording)
+    monkeypatch.setattr(synthetic, "_views_cannot_overlap", recording_blind)
     generate(preset, 2 * preset.pairs_per_room, seed=4)
     assert sum(len(out) for _, out in blocks) == 2 * preset.pairs_per_room
+    assert np.concatenate(blind).any()   # some candidates went unrendered
     for args, out in blocks:
         expected = _screen_everything(*args)
         assert len(out) == len(expected)
