@@ -180,6 +180,16 @@ def integer(x, name: str, *, minimum: int = 0) -> int:
     return int(x)
 
 
+def image_size(size, name: str = "size") -> tuple[int, int]:
+    """(W, H) of an image: two positive integers."""
+    if not isinstance(size, (tuple, list)) or len(size) != 2:
+        raise ValueError(f"{name}: expected (width, height), got {size!r}")
+    for v in size:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name}: expected two positive integers (width, height), got {size!r}")
+    return int(size[0]), int(size[1])
+
+
 def intrinsics(K, name: str = "K") -> np.ndarray:
     """Float64 (3, 3) camera intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."""
     K = as_float(K, name, trailing=(3, 3))

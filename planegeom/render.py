@@ -49,15 +49,6 @@ def _open3d():
     return open3d
 
 
-def _size(size, name: str = "size") -> tuple[int, int]:
-    if not isinstance(size, (tuple, list)) or len(size) != 2:
-        raise ValueError(f"{name}: expected (width, height), got {size!r}")
-    for v in size:
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name}: expected two positive integers (width, height), got {size!r}")
-    return int(size[0]), int(size[1])
-
-
 _intrinsics = _checks.intrinsics
 
 
@@ -72,7 +63,7 @@ def scale_intrinsics(K, size, k_size=K_SIZE) -> np.ndarray:
     ``k_size`` image described by K: ``K' = S K`` with ``S = [[sx, 0, (sx - 1) / 2], [0, sy, (sy - 1) / 2],
     [0, 0, 1]]``, sx = W / W_K, sy = H / H_K (pixel centres at integer coordinates in both)."""
     K = _intrinsics(K)
-    (W, H), (WK, HK) = _size(size), _size(k_size, "k_size")
+    (W, H), (WK, HK) = _checks.image_size(size), _checks.image_size(k_size, "k_size")
     sx, sy = W / WK, H / HK
     S = np.array([[sx, 0.0, (sx - 1) / 2], [0.0, sy, (sy - 1) / 2], [0.0, 0.0, 1.0]])
     return S @ K
@@ -81,7 +72,7 @@ def scale_intrinsics(K, size, k_size=K_SIZE) -> np.ndarray:
 def pixel_centres(size, k_size=K_SIZE) -> np.ndarray:
     """(H, W, 2) coordinates (x, y), in the ``k_size`` image, of the pixel centres of an image of
     ``size`` = (W, H) covering the same field of view."""
-    (W, H), (WK, HK) = _size(size), _size(k_size, "k_size")
+    (W, H), (WK, HK) = _checks.image_size(size), _checks.image_size(k_size, "k_size")
     return _pixel_centres(W, H, WK, HK).copy()
 
 
@@ -271,7 +262,7 @@ class SceneRenderer:
         z-depth in metres (inf where nothing is hit).
         """
         pose, K = _pose(world_from_cam), _intrinsics(K)
-        W, H = _size(size)
+        W, H = _checks.image_size(size)
         pid, depth, _ = self._cast_views(pose, K, _pixel_centres(W, H, *K_SIZE).reshape(-1, 2))
         return pid.astype(np.int32).reshape(pose.shape + (H, W)), depth.reshape(pose.shape + (H, W))
 
@@ -320,7 +311,7 @@ class SceneRenderer:
         pose = _pose(world_from_cam)
         if pose.shape != ():
             raise ValueError(f"world_from_cam: render_rgb takes one view, got a batch of shape {pose.shape}")
-        W, H = _size(size)
+        W, H = _checks.image_size(size)
         pid, _, points = self.cast_pixels(pose, K, pixel_centres((W, H)).reshape(-1, 2))
         hit = pid >= 0
         if hit.all():

@@ -114,17 +114,14 @@ def views_cannot_overlap(world_from_cam1: Pose, world_from_cam2: Pose, K, size, 
     if world_from_cam1.shape != world_from_cam2.shape:
         raise ValueError(f"world_from_cam1, world_from_cam2: expected one batch shape, got {world_from_cam1.shape} "
                          f"and {world_from_cam2.shape}")
-    K = _checks.intrinsics(K)
-    if (not isinstance(size, (tuple, list)) or len(size) != 2
-            or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in size)):
-        raise ValueError(f"size: expected two positive integers (width, height), got {size!r}")
+    K, size = _checks.intrinsics(K), _checks.image_size(size)
     box = _checks.as_float(bounds, "bounds", trailing=(2, 3))
     if box.shape != (2, 3) or np.any(box[0] > box[1]):
         raise ValueError(f"bounds: expected (2, 3) lowest and highest corners, lowest <= highest, got {box.tolist()}")
     lead = world_from_cam1.shape
     blind = _views_cannot_overlap(world_from_cam1.R.reshape(-1, 3, 3), world_from_cam1.t.reshape(-1, 3),
                                   world_from_cam2.R.reshape(-1, 3, 3), world_from_cam2.t.reshape(-1, 3),
-                                  K, (int(size[0]), int(size[1])), box)
+                                  K, size, box)
     return blind.reshape(lead)
 
 

@@ -158,7 +158,7 @@ def test_views_that_cannot_overlap_by_construction():
     ({"world_from_cam2": Pose(np.stack([np.eye(3)] * 2), np.zeros((2, 3)))}, "expected one batch shape"),
     ({"K": np.eye(3) * 0}, "K: expected intrinsics"),
     ({"size": (32, 0)}, "size: expected two positive integers"),
-    ({"size": 32}, "size: expected two positive integers"),
+    ({"size": 32}, r"size: expected \(width, height\)"),
     ({"bounds": np.zeros((3, 3))}, r"bounds: expected shape|bounds: expected \(2, 3\)"),
     ({"bounds": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])}, "lowest <= highest"),
     ({"bounds": np.array([[np.nan, 0.0, 0.0], [1.0, 1.0, 1.0]])}, "bounds: contains NaN"),
