@@ -144,7 +144,6 @@ def _views_cannot_overlap(R1, t1, R2, t2, K, size, box) -> np.ndarray:
             & _outside_image(R2, t2, R1, t1, K, rays, corners, bounds_px))
 
 
-
 def _outside_image(Ra, ta, Rb, tb, K, rays, corners, bounds_px) -> np.ndarray:
     """(B,) True where camera a's pyramid (``views_cannot_overlap``) lies outside one face plane of
     camera b's image pyramid."""
