@@ -2,7 +2,8 @@
 
 numpy evaluates these tests as a dozen or more passes over small temporary arrays, which costs more
 than the arithmetic; one loop per element computes the same formulas. ``plane_pixel_counts`` and
-``common_indices`` are exact integer work; ``seen_counts`` and ``free_points`` give counts and flags,
+``common_indices`` are exact integer work; ``seen_counts``, ``free_points`` and ``cannot_overlap``
+give counts and flags,
 which a last-bit difference from numpy's summation order in a 3 x 3 product could change only for a
 point exactly on a threshold; ``hit_depths`` and ``fragment_mask`` follow numpy's own sequence of
 operations. ``tests/planegeom/test_compiled.py`` checks each kernel element by
@@ -173,3 +174,55 @@ def fragment_mask(parent, k, cos_phi, sin_phi, out):
     for r in range(H):
         for c in range(W):
             out[r, c] = parent[r, c] and (c - x) * cos_phi + (r - y) * sin_phi >= 0
+
+
+@_jit
+def cannot_overlap(R1, t1, R2, t2, K, rays, corners, bounds_px, margin_m, out):
+    """out[b]: camera 1's pyramid of pair b lies outside a face plane of camera 2's image pyramid, and
+    camera 2's outside one of camera 1's (``views.views_cannot_overlap``).
+
+    R1, t1, R2, t2: (n, 3, 3), (n, 3) world_from_cam; K: (3, 3); rays: (3, 4) corner pixel rays;
+    corners: (8, 3) of the scene's box; bounds_px: (4,) lowest and highest u, then v, with the margin;
+    margin_m: added to the box's farthest z-depth; out: (n,) bool.
+    """
+    for b in range(out.shape[0]):
+        out[b] = (_outside_image(R1[b], t1[b], R2[b], t2[b], K, rays, corners, bounds_px, margin_m)
+                  and _outside_image(R2[b], t2[b], R1[b], t1[b], K, rays, corners, bounds_px, margin_m))
+
+
+@_jit
+def _outside_image(Ra, ta, Rb, tb, K, rays, corners, bounds_px, margin_m):
+    zmax = -np.inf
+    for c in range(8):
+        z = 0.0
+        for k in range(3):
+            z += Ra[k, 2] * (corners[c, k] - ta[k])
+        zmax = max(zmax, z)
+    zmax = max(zmax + margin_m, 0.0)
+    # A = K Rb^T (camera b's pixels times depth, from world directions); apex = A (ta - tb); M = A Ra.
+    A = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = K[i, 0] * Rb[j, 0] + K[i, 1] * Rb[j, 1] + K[i, 2] * Rb[j, 2]
+    apex = np.empty(3)
+    for i in range(3):
+        apex[i] = A[i, 0] * (ta[0] - tb[0]) + A[i, 1] * (ta[1] - tb[1]) + A[i, 2] * (ta[2] - tb[2])
+    M = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            M[i, j] = A[i, 0] * Ra[0, j] + A[i, 1] * Ra[1, j] + A[i, 2] * Ra[2, j]
+    lo_u, hi_u, lo_v, hi_v = bounds_px[0], bounds_px[1], bounds_px[2], bounds_px[3]
+    behind = left = right = above = below = True
+    for e in range(5):   # the apex, then the four far corners
+        u, v, z = apex[0], apex[1], apex[2]
+        if e > 0:
+            r0, r1, r2 = rays[0, e - 1], rays[1, e - 1], rays[2, e - 1]
+            u = zmax * (M[0, 0] * r0 + M[0, 1] * r1 + M[0, 2] * r2) + apex[0]
+            v = zmax * (M[1, 0] * r0 + M[1, 1] * r1 + M[1, 2] * r2) + apex[1]
+            z = zmax * (M[2, 0] * r0 + M[2, 1] * r1 + M[2, 2] * r2) + apex[2]
+        behind = behind and z < 0
+        left = left and u < lo_u * z
+        right = right and u > hi_u * z
+        above = above and v < lo_v * z
+        below = below and v > hi_v * z
+    return behind or left or right or above or below

@@ -133,34 +133,19 @@ _BLIND_MARGIN_PX, _BLIND_MARGIN_M = 1.0, 0.01
 
 def _views_cannot_overlap(R1, t1, R2, t2, K, size, box) -> np.ndarray:
     """``views_cannot_overlap`` of cameras (B, 3, 3), (B, 3) each, unchecked."""
+    from . import _compiled   # imports numba on first use
     W, H = size
-    corners = box[_BOX_CORNERS, [0, 1, 2]]
     fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     u, v = np.array([0.0, W - 1.0, 0.0, W - 1.0]), np.array([0.0, 0.0, H - 1.0, H - 1.0])
     y = (v - cy) / fy
     rays = np.stack([(u - cx - skew * y) / fx, y, np.ones(4)])   # (3, 4) K^-1 [u, v, 1] of the corner pixels
-    bounds_px = (-0.5 - _BLIND_MARGIN_PX, W - 0.5 + _BLIND_MARGIN_PX, -0.5 - _BLIND_MARGIN_PX, H - 0.5 + _BLIND_MARGIN_PX)
-    return (_outside_image(R1, t1, R2, t2, K, rays, corners, bounds_px)
-            & _outside_image(R2, t2, R1, t1, K, rays, corners, bounds_px))
-
-
-def _outside_image(Ra, ta, Rb, tb, K, rays, corners, bounds_px) -> np.ndarray:
-    """(B,) True where camera a's pyramid (``views_cannot_overlap``) lies outside one face plane of
-    camera b's image pyramid."""
-    za = Ra[:, :, 2]                                             # camera a's optical axis in the world
-    zmax = np.maximum((za @ corners.T).max(axis=1) - (za * ta).sum(axis=1) + _BLIND_MARGIN_M, 0.0)
-    # The pyramid's corners in camera b, times K: p = K Rb^T (Ra c + ta - tb), c = 0 or zmax * ray.
-    KRbT = K @ np.swapaxes(Rb, -1, -2)
-    apex = (KRbT @ (ta - tb)[:, :, None])[:, :, 0]
-    p = np.empty((len(ta), 3, 5))
-    p[:, :, 0] = apex
-    np.matmul(KRbT @ Ra, rays, out=p[:, :, 1:])
-    p[:, :, 1:] *= zmax[:, None, None]
-    p[:, :, 1:] += apex[:, :, None]
-    u, v, z = p[:, 0], p[:, 1], p[:, 2]                          # u / z, v / z: the pixel
-    lo_u, hi_u, lo_v, hi_v = bounds_px
-    return ((z < 0).all(1) | (u < lo_u * z).all(1) | (u > hi_u * z).all(1)
-            | (v < lo_v * z).all(1) | (v > hi_v * z).all(1))
+    m = _BLIND_MARGIN_PX
+    bounds_px = np.array([-0.5 - m, W - 0.5 + m, -0.5 - m, H - 0.5 + m])
+    out = np.empty(len(t1), dtype=bool)
+    _compiled.cannot_overlap(np.ascontiguousarray(R1), np.ascontiguousarray(t1), np.ascontiguousarray(R2),
+                             np.ascontiguousarray(t2), np.ascontiguousarray(K), rays,
+                             np.ascontiguousarray(box[_BOX_CORNERS, [0, 1, 2]]), bounds_px, _BLIND_MARGIN_M, out)
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -94,3 +94,25 @@ def fragment_mask(parent: np.ndarray, k: int, phi: float) -> np.ndarray:
     y, x = divmod(int(np.flatnonzero(parent)[k]), parent.shape[1])
     rows, cols = np.arange(parent.shape[0])[:, None], np.arange(parent.shape[1])[None, :]
     return parent & ((cols - x) * np.cos(phi) + (rows - y) * np.sin(phi) >= 0)
+
+
+def cannot_overlap(R1, t1, R2, t2, K, W, H, box, margin_px=1.0, margin_m=0.01) -> np.ndarray:
+    """(n,) ``views_cannot_overlap`` of cameras (n, 3, 3), (n, 3) each: both ways, camera a's pyramid
+    (apex and its corner rays cut at the box's farthest z-depth) has all five corners outside one face
+    plane of camera b's image pyramid."""
+    corners = np.stack(np.meshgrid(*box.T, indexing="ij"), axis=-1).reshape(8, 3)
+    px = np.array([[0.0, 0.0, 1.0], [W - 1.0, 0.0, 1.0], [0.0, H - 1.0, 1.0], [W - 1.0, H - 1.0, 1.0]])
+    rays = px @ np.linalg.inv(K).T
+
+    def outside(Ra, ta, Rb, tb):
+        zmax = np.maximum(np.einsum("bk,ck->bc", Ra[:, :, 2], corners).max(axis=1)
+                          - np.einsum("bk,bk->b", Ra[:, :, 2], ta) + margin_m, 0.0)
+        ends = np.concatenate([np.zeros((len(ta), 1, 3)), rays[None] * zmax[:, None, None]], axis=1)
+        world = np.einsum("bij,bvj->bvi", Ra, ends) + ta[:, None]
+        p = np.einsum("ij,bvj->bvi", K, np.einsum("bji,bvj->bvi", Rb, world - tb[:, None]))
+        u, v, z = p[..., 0], p[..., 1], p[..., 2]
+        lo_u, hi_u, lo_v, hi_v = -0.5 - margin_px, W - 0.5 + margin_px, -0.5 - margin_px, H - 0.5 + margin_px
+        return ((z < 0).all(1) | (u < lo_u * z).all(1) | (u > hi_u * z).all(1)
+                | (v < lo_v * z).all(1) | (v > hi_v * z).all(1))
+
+    return outside(R1, t1, R2, t2) & outside(R2, t2, R1, t1)

@@ -158,3 +158,24 @@ def test_fragment_mask_equals_the_numpy_formula(seed):
         np.testing.assert_array_equal(out, expected)
         y, x = divmod(int(np.flatnonzero(parent)[k]), 32)
         assert out[y, x]                               # the line's own pixel is kept
+
+
+@given(seed=seeds)
+@settings(max_examples=20, deadline=None)
+def test_cannot_overlap_equals_the_numpy_formula(seed):
+    from planegeom.views import views_cannot_overlap
+
+    rng = rng_of(seed)
+    W, H = 16, 12
+    K = scale_intrinsics(MP3D_K, (W, H))
+    lo = rng.uniform(-6.0, -1.0, 3)
+    box = np.stack([lo, lo + rng.uniform(2.0, 10.0, 3)])
+    n = 200
+    c1 = rng.uniform(box[0], box[1], (n, 3))
+    c2 = c1 + rng.normal(scale=2.0, size=(n, 3))
+    R1, R2 = rotations(rng, (n,)), rotations(rng, (n,))
+    R2[: n // 4] = R1[: n // 4]                          # a quarter with one orientation, moved apart
+    expected = ref.cannot_overlap(R1, c1, R2, c2, K, W, H, box)
+    assert 0 < expected.sum() < n
+    got = views_cannot_overlap(Pose(R1, c1), Pose(np.asfortranarray(R2), c2), K, (W, H), box)
+    np.testing.assert_array_equal(got, expected)
