@@ -3,11 +3,10 @@
 numpy evaluates these tests as a dozen or more passes over small temporary arrays, which costs more
 than the arithmetic; one loop per element computes the same formulas. ``plane_pixel_counts`` and
 ``common_indices`` are exact integer work; ``seen_counts``, ``free_points`` and ``cannot_overlap``
-give counts and flags,
-which a last-bit difference from numpy's summation order in a 3 x 3 product could change only for a
-point exactly on a threshold; ``hit_depths`` and ``fragment_mask`` follow numpy's own sequence of
-operations. ``tests/planegeom/test_compiled.py`` checks each kernel element by
-element against a plain numpy formulation (``tests/planegeom/numpy_reference.py``).
+give counts and flags, which a last-bit difference from numpy's summation order in a 3 x 3 product
+could change only for a point exactly on a threshold; ``hit_depths`` and ``fragment_mask`` follow
+numpy's own sequence of operations. ``tests/planegeom/test_compiled.py`` checks each kernel element
+by element against a plain numpy formulation (``tests/planegeom/numpy_reference.py``).
 
 Everything here is private and unvalidated: callers check their inputs and pass contiguous float64
 (or int64) arrays. Compiled code is cached on disk (numba's ``cache=True``), so a process loads it
