@@ -353,8 +353,7 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
                                        overlap=overlaps[j])
                 if gt.matches.shape[0] >= preset.min_matches:
                     result[a] = gt
-        k = np.array(to_screen, dtype=np.int64)
-        k = k[~blind[k]]
+        k = np.array(to_screen, dtype=np.int64)[~blind[to_screen]]
         if k.size:
             ids1, depth1, ids2, depth2 = screen = _render_pairs(renderer, w1[k], w2[k], preset.screen_resolution)
             ok = shared_planes(ids1, ids2, preset.min_area_fraction) >= preset.min_matches

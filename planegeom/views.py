@@ -135,10 +135,8 @@ def _views_cannot_overlap(R1, t1, R2, t2, K, size, box) -> np.ndarray:
     """``views_cannot_overlap`` of cameras (B, 3, 3), (B, 3) each, unchecked."""
     from . import _compiled   # imports numba on first use
     W, H = size
-    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    u, v = np.array([0.0, W - 1.0, 0.0, W - 1.0]), np.array([0.0, 0.0, H - 1.0, H - 1.0])
-    y = (v - cy) / fy
-    rays = np.stack([(u - cx - skew * y) / fx, y, np.ones(4)])   # (3, 4) K^-1 [u, v, 1] of the corner pixels
+    # (3, 4) rays of the corner pixels, those of ``image_overlap``'s points
+    rays = np.ascontiguousarray(_pixel_rays(K.tobytes(), W, H)[[0, 0, -1, -1], [0, -1, 0, -1]].T)
     m = _BLIND_MARGIN_PX
     bounds_px = np.array([-0.5 - m, W - 0.5 + m, -0.5 - m, H - 0.5 + m])
     out = np.empty(len(t1), dtype=bool)
