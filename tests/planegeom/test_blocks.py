@@ -68,3 +68,61 @@ def test_close_frees_blocks_still_offered_and_those_not_loaded():
     pool.offer()                                           # handed to a task that then fails
     pool.close()
     assert _blocks_on_disk() - before == set()
+
+
+def _arrays():
+    rng = np.random.default_rng(0)
+    readonly = rng.standard_normal((12, 256))
+    readonly.flags.writeable = False
+    return {
+        "read-only float64": readonly,
+        "writeable int64": np.arange(24, dtype=np.int64).reshape(12, 2),
+        "bool masks": rng.random((3, 24, 32)) < 0.5,
+        "empty rows": np.zeros((0, 256)),
+        "0-d": np.array(2.5),
+        "big-endian": np.arange(5, dtype=">f8"),
+        "structured": np.zeros(3, dtype=[("a", "<i4"), ("b", "<f8")]),
+        "Fortran order": np.asfortranarray(rng.standard_normal((4, 3))),
+        "strided view": np.arange(20.0)[::3],
+        "objects": np.array([1, "two", None], dtype=object),
+        "masked": np.ma.masked_array([1.0, 2.0], mask=[False, True]),
+    }
+
+
+@pytest.mark.parametrize("name", list(_arrays()))
+def test_dumps_gives_back_the_arrays_numpy_pickling_gives(name):
+    a = _arrays()[name]
+    b = pickle.loads(_blocks.dumps({"array": a}))["array"]
+    ref = pickle.loads(pickle.dumps(a, protocol=pickle.HIGHEST_PROTOCOL))
+    assert type(b) is type(a) and b.dtype == a.dtype and b.shape == a.shape
+    for flag in ("writeable", "c_contiguous", "f_contiguous", "aligned"):
+        assert getattr(b.flags, flag) == getattr(ref.flags, flag), flag
+    if a.dtype.hasobject:
+        assert b.tolist() == a.tolist()
+    else:
+        assert b.tobytes() == a.tobytes()
+    if isinstance(a, np.ma.MaskedArray):
+        assert (b.mask == a.mask).all()
+
+
+def test_dumps_stores_plain_arrays_as_raw_bytes():
+    # The compact reduction is the one in use for a plain array (and numpy's for the others).
+    plain = pickle.dumps(np.ones(3), protocol=pickle.HIGHEST_PROTOCOL)
+    assert b"_array_from_bytes" in _blocks.dumps(np.ones(3)) and b"_array_from_bytes" not in plain
+    assert b"_array_from_bytes" not in _blocks.dumps(np.asfortranarray(np.ones((2, 2))))
+
+
+def test_dumps_keeps_shared_arrays_shared():
+    a = np.arange(4.0)
+    x, y = pickle.loads(_blocks.dumps([a, a]))
+    assert x is y
+
+
+def test_blocks_work_without_a_shared_memory_directory(pool, monkeypatch):
+    # Where blocks are not files in /dev/shm, workers write through a mapping of the block instead.
+    monkeypatch.setattr(_blocks, "_SHM_DIR", None)
+    first = _blocks.write(_payload(100), None)
+    assert pool.take(first, None)["tag"] == 100
+    offer = pool.offer()
+    again = _blocks.write(_payload(90), offer)
+    assert again[0] == first[0] and pool.take(again, offer)["x"].tobytes() == np.arange(90.0).tobytes()
