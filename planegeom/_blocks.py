@@ -5,35 +5,38 @@ A block made for each chunk costs a page fault per 4 kB page on both sides, the 
 zeroed: making and filling one for a 2.3 MB ``mp3d-realistic-train`` chunk took 2.3 to 2.7 ms against
 0.8 to 0.9 ms to reopen and fill a block made before, and the parent spent 0.5 ms mapping and freeing
 a new block against nothing for one it keeps mapped (timed in one process on one core). So the
-parent keeps the blocks it has read mapped and offers each new task a free one (``BlockPool.offer``);
-a worker writes into the offered block when the chunk fits and makes a larger one when it does not
-(``write``), and the parent then frees the smaller one. Workers keep no mapping between tasks, so a
-freed block is gone from every process. Python's pool passes the parent only the block's name and
-the chunk's size (through its result pipe the parent would spend about twice the CPU time per pair
-receiving the pickle itself).
+parent keeps the blocks it has read mapped and offers each new task a free one (``BlockPool.offer``).
+Workers keep no mapping between tasks, so a freed block is gone from every process. Python's pool
+passes the parent only the block's name and the chunk's size (through its result pipe the parent
+would spend about twice the CPU time per pair receiving the pickle itself).
 
-A worker writes a chunk into its block with one ``pwrite`` on the block's file in ``/dev/shm`` where
-there is one (Linux), not through a new mapping, which would fault in every page of it again: 0.25
-ms for a 2.4 MB chunk against 1.1 to 2.1 ms (one process on one core). Chunks are pickled by ``dumps``,
-which stores a plain array as its raw bytes beside its dtype and shape (``_array_reduce``): numpy's own
-reduction costs about 2 us per array and a pair holds about 30 small ones, so a chunk's pickling and
-unpickling took about half as long (``mp3d-realistic-train``, one core).
+Where blocks are files in ``/dev/shm`` (Linux), a worker pickles its chunk straight into the block's
+file (``write``), which grows when the chunk does not fit, and the parent maps a grown block anew: no
+mapping to fault in on the worker's side and no pickle held in memory first. Elsewhere it pickles to
+bytes and writes them through a mapping of the offered block, or of a new one when they do not fit.
+Either way plain arrays are pickled as their raw bytes beside their dtype and shape
+(``_array_reduce``): numpy's own reduction costs about 2 us per array, and a pair holds about 30
+small ones. Pickling and writing a ``mp3d-realistic-train`` chunk took a median of 117 us per pair
+this way against 177 with numpy's reduction and ``pickle.dumps`` (interleaved rounds, one core), and
+unpickling it 66 against 117.
 """
 
 from __future__ import annotations
 
 import copyreg
-import io
 import os
 import pickle
 from multiprocessing import shared_memory
 
 import numpy as np
 
-#: A new block holds its chunk plus this share of headroom (chunks of one preset vary by about 1.5x),
-#: rounded up to whole 64 kB.
+#: A block made for a pickle in memory holds it plus this share of headroom (chunks of one preset
+#: vary by about 1.5x); blocks are whole multiples of 64 kB.
 _HEADROOM = 1.25
 _ROUND = 1 << 16
+
+#: Where POSIX shared-memory blocks are files (Linux), which ``write`` then writes to directly.
+_SHM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") else None
 
 
 def _block_size(nbytes: int) -> int:
@@ -61,42 +64,60 @@ class _ChunkPickler(pickle.Pickler):
     dispatch_table = {**copyreg.dispatch_table, np.ndarray: _array_reduce}
 
 
+class _FileWriter:
+    """A file-like ``write`` that appends to file descriptor ``fd`` from offset 0 (``pwrite``)."""
+
+    __slots__ = ("fd", "size")
+
+    def __init__(self, fd: int):
+        self.fd, self.size = fd, 0
+
+    def write(self, data) -> int:
+        view, done = memoryview(data), 0
+        while done < len(view):
+            done += os.pwrite(self.fd, view[done:], self.size + done)
+        self.size += done
+        return done
+
+
 def dumps(obj) -> bytes:
-    """``obj`` pickled for ``write`` (``pickle.loads`` reads it back, with equal arrays: the same
-    dtype, shape, bytes and writeability)."""
+    """``obj`` pickled as ``write`` pickles it (``pickle.loads`` reads it back, with equal arrays: the
+    same dtype, shape, bytes and writeability)."""
+    import io
+
     out = io.BytesIO()
     _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
     return out.getvalue()
 
 
-#: Where POSIX shared-memory blocks are files (Linux), so that ``write`` can write to the file.
-_SHM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") else None
-
-
-def write(data: bytes, offer: tuple[str, int] | None) -> tuple[str, int]:
-    """In a worker: put ``data`` into the offered block (name, size in bytes) when it fits, else into a
-    new block (which outlives this process's handle until the parent frees it). Returns (name of the
-    block used, len(data))."""
-    fits = offer is not None and len(data) <= offer[1]
-    block = None if fits else shared_memory.SharedMemory(create=True, size=_block_size(len(data)))
-    name = offer[0] if fits else block.name
-    if _SHM_DIR is not None:   # through the file: no mapping to fault in
-        if block is not None:
+def write(obj, offer: tuple[str, int] | None) -> tuple[str, int]:
+    """In a worker: pickle ``obj`` into the offered block (name, size in bytes), or into a new block
+    (which outlives this process's handle until the parent frees it). Returns (name of the block used,
+    size of the pickle in bytes)."""
+    if _SHM_DIR is not None:
+        if offer is None:
+            block = shared_memory.SharedMemory(create=True, size=_ROUND)
             block.close()
+            name = block.name
+        else:
+            name = offer[0]
         fd = os.open(os.path.join(_SHM_DIR, name.lstrip("/")), os.O_WRONLY)
         try:
-            view, done = memoryview(data), 0
-            while done < len(data):
-                done += os.pwrite(fd, view[done:], done)
+            out = _FileWriter(fd)
+            _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
         finally:
             os.close(fd)
-        return name, len(data)
-    block = block or shared_memory.SharedMemory(name=name)
+        return name, out.size
+    data = dumps(obj)
+    if offer is not None and len(data) <= offer[1]:
+        block = shared_memory.SharedMemory(name=offer[0])
+    else:
+        block = shared_memory.SharedMemory(create=True, size=_block_size(len(data)))
     try:
         block.buf[:len(data)] = data
     finally:
         block.close()
-    return name, len(data)
+    return block.name, len(data)
 
 
 class BlockPool:
@@ -120,6 +141,8 @@ class BlockPool:
         name, size = handle
         if offer is not None and offer[0] != name:
             self._release(offer[0])
+        if name in self._mapped and self._mapped[name].size < size:   # the worker grew the block
+            self._mapped.pop(name).close()
         if name not in self._mapped:
             self._mapped[name] = shared_memory.SharedMemory(name=name)
         try:

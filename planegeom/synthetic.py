@@ -484,7 +484,7 @@ def _generate_block(args) -> tuple[str, int]:
     """``_generate_chunk`` in a worker process, its items pickled into a shared-memory block
     (``_blocks.write``; args end with the block the parent offers, or None)."""
     *chunk_args, offer = args
-    return _blocks.write(_blocks.dumps(_generate_chunk(chunk_args)), offer)
+    return _blocks.write(_generate_chunk(chunk_args), offer)
 
 
 def _parallel_chunks(preset: SyntheticPreset, seed: int, chunks: Iterator[list[int]], workers: int) -> Iterator[list[PairItem]]:

@@ -23,8 +23,17 @@ def pool():
     assert _blocks_on_disk() - before == set()
 
 
-def _payload(n: int) -> bytes:
-    return pickle.dumps({"x": np.arange(n, dtype=np.float64), "tag": n}, protocol=pickle.HIGHEST_PROTOCOL)
+def _payload(n: int) -> dict:
+    return {"x": np.arange(n, dtype=np.float64), "tag": n}
+
+
+@pytest.fixture(params=["file", "mapping"])
+def mode(request, monkeypatch):
+    """How workers write: straight into the block's file in /dev/shm, or through a mapping (where
+    blocks are not files)."""
+    if request.param == "mapping":
+        monkeypatch.setattr(_blocks, "_SHM_DIR", None)
+    return request.param
 
 
 def test_block_size_holds_the_chunk_with_headroom():
@@ -33,7 +42,7 @@ def test_block_size_holds_the_chunk_with_headroom():
         assert size % _blocks._ROUND == 0 and size >= n * _blocks._HEADROOM
 
 
-def test_a_freed_block_is_offered_again_and_reused(pool):
+def test_a_freed_block_is_offered_again_and_reused(pool, mode):
     assert pool.offer() is None                       # nothing to offer before a first chunk
     handle = _blocks.write(_payload(100), None)
     assert pool.take(handle, None)["tag"] == 100
@@ -46,18 +55,24 @@ def test_a_freed_block_is_offered_again_and_reused(pool):
     assert pool.offer() == offer and pool.offer() is None
 
 
-def test_a_block_too_small_is_replaced_and_freed(pool):
+def test_a_chunk_larger_than_its_block_grows_it_or_replaces_it(pool, mode):
     small = _blocks.write(_payload(10), None)
     pool.take(small, None)
     offer = pool.offer()
     big = _blocks.write(_payload(100_000), offer)      # 800 kB do not fit the 64 kB block
-    assert big[0] != small[0] and small[0].lstrip("/") in _blocks_on_disk()
-    assert pool.take(big, offer)["tag"] == 100_000
-    assert small[0].lstrip("/") not in _blocks_on_disk()    # freed once the parent took the chunk
-    assert pool.offer()[0] == big[0] and pool.offer() is None
+    assert big[1] > offer[1]
+    grown = mode == "file"                              # the worker grew the block's file
+    assert (big[0] == small[0]) == grown and small[0].lstrip("/") in _blocks_on_disk()
+    assert pool.take(big, offer)["x"].tobytes() == np.arange(100_000, dtype=np.float64).tobytes()
+    # A small block not used is freed once the parent took the chunk.
+    assert (small[0].lstrip("/") in _blocks_on_disk()) == grown
+    offer = pool.offer()
+    assert offer[0] == big[0] and offer[1] >= big[1] and pool.offer() is None
+    again = _blocks.write(_payload(50), offer)          # a small chunk after it: the tail is ignored
+    assert again[0] == big[0] and pool.take(again, offer)["tag"] == 50
 
 
-def test_close_frees_blocks_still_offered_and_those_not_loaded():
+def test_close_frees_blocks_still_offered_and_those_not_loaded(mode):
     # A task that failed never hands its offered block back; close frees it with the others.
     before = _blocks_on_disk()
     pool = _blocks.BlockPool()
@@ -68,6 +83,15 @@ def test_close_frees_blocks_still_offered_and_those_not_loaded():
     pool.offer()                                           # handed to a task that then fails
     pool.close()
     assert _blocks_on_disk() - before == set()
+
+
+def test_write_pickles_as_dumps_does(pool, mode):
+    # The bytes in the block are those of dumps (the compact array reduction), in both ways of writing.
+    payload = {"a": np.arange(6.0).reshape(2, 3), "b": [np.zeros(0, dtype=bool)]}
+    name, size = _blocks.write(payload, None)
+    pool.take((name, size), None, load=False)
+    with pool._mapped[name].buf[:size] as view:
+        assert bytes(view) == _blocks.dumps(payload)
 
 
 def _arrays():
@@ -116,13 +140,3 @@ def test_dumps_keeps_shared_arrays_shared():
     a = np.arange(4.0)
     x, y = pickle.loads(_blocks.dumps([a, a]))
     assert x is y
-
-
-def test_blocks_work_without_a_shared_memory_directory(pool, monkeypatch):
-    # Where blocks are not files in /dev/shm, workers write through a mapping of the block instead.
-    monkeypatch.setattr(_blocks, "_SHM_DIR", None)
-    first = _blocks.write(_payload(100), None)
-    assert pool.take(first, None)["tag"] == 100
-    offer = pool.offer()
-    again = _blocks.write(_payload(90), offer)
-    assert again[0] == first[0] and pool.take(again, offer)["x"].tobytes() == np.arange(90.0).tobytes()
