@@ -95,18 +95,22 @@ def write(obj, offer: tuple[str, int] | None) -> tuple[str, int]:
     (which outlives this process's handle until the parent frees it). Returns (name of the block used,
     size of the pickle in bytes)."""
     if _SHM_DIR is not None:
+        new = None
         if offer is None:
-            block = shared_memory.SharedMemory(create=True, size=_ROUND)
-            block.close()
-            name = block.name
-        else:
-            name = offer[0]
-        fd = os.open(os.path.join(_SHM_DIR, name.lstrip("/")), os.O_WRONLY)
+            new = shared_memory.SharedMemory(create=True, size=_ROUND)
+            new.close()
+        name = offer[0] if new is None else new.name
         try:
-            out = _FileWriter(fd)
-            _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
-        finally:
-            os.close(fd)
+            fd = os.open(os.path.join(_SHM_DIR, name.lstrip("/")), os.O_WRONLY)
+            try:
+                out = _FileWriter(fd)
+                _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+            finally:
+                os.close(fd)
+        except BaseException:
+            if new is not None:   # no one else knows its name
+                new.unlink()
+            raise
         return name, out.size
     data = dumps(obj)
     if offer is not None and len(data) <= offer[1]:

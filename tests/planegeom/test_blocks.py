@@ -85,6 +85,13 @@ def test_close_frees_blocks_still_offered_and_those_not_loaded(mode):
     assert _blocks_on_disk() - before == set()
 
 
+def test_a_chunk_that_cannot_be_pickled_leaves_no_new_block(mode):
+    before = _blocks_on_disk()
+    with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
+        _blocks.write({"x": np.arange(3.0), "f": lambda: None}, None)
+    assert _blocks_on_disk() - before == set()
+
+
 def test_write_pickles_as_dumps_does(pool, mode):
     # The bytes in the block are those of dumps (the compact array reduction), in both ways of writing.
     payload = {"a": np.arange(6.0).reshape(2, 3), "b": [np.zeros(0, dtype=bool)]}
