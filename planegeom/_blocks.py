@@ -16,9 +16,9 @@ mapping to fault in on the worker's side and no pickle held in memory first. Els
 bytes and writes them through a mapping of the offered block, or of a new one when they do not fit.
 Either way plain arrays are pickled as their raw bytes beside their dtype and shape
 (``_array_reduce``): numpy's own reduction costs about 2 us per array, and a pair holds about 30
-small ones. Pickling and writing a ``mp3d-realistic-train`` chunk took a median of 117 us per pair
-this way against 177 with numpy's reduction and ``pickle.dumps`` (interleaved rounds, one core), and
-unpickling it 66 against 117.
+small ones. Pickling and writing a ``mp3d-realistic-train`` chunk took a median of 104 us per pair
+this way against 192 with numpy's reduction, ``pickle.dumps`` and a new mapping, and unpickling it
+67 against 109 (21 interleaved rounds, one core).
 """
 
 from __future__ import annotations
