@@ -24,6 +24,8 @@ this way against 192 with numpy's reduction, ``pickle.dumps`` and a new mapping,
 from __future__ import annotations
 
 import copyreg
+import errno
+import io
 import os
 import pickle
 from multiprocessing import shared_memory
@@ -83,8 +85,6 @@ class _FileWriter:
 def dumps(obj) -> bytes:
     """``obj`` pickled as ``write`` pickles it (``pickle.loads`` reads it back, with equal arrays: the
     same dtype, shape, bytes and writeability)."""
-    import io
-
     out = io.BytesIO()
     _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
     return out.getvalue()
@@ -100,16 +100,20 @@ def write(obj, offer: tuple[str, int] | None) -> tuple[str, int]:
             new = shared_memory.SharedMemory(create=True, size=_ROUND)
             new.close()
         name = offer[0] if new is None else new.name
+        out = _FileWriter(-1)
         try:
-            fd = os.open(os.path.join(_SHM_DIR, name.lstrip("/")), os.O_WRONLY)
+            out.fd = os.open(os.path.join(_SHM_DIR, name.lstrip("/")), os.O_WRONLY)
             try:
-                out = _FileWriter(fd)
                 _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
             finally:
-                os.close(fd)
-        except BaseException:
+                os.close(out.fd)
+        except BaseException as error:
             if new is not None:   # no one else knows its name
                 new.unlink()
+            if isinstance(error, OSError) and error.errno == errno.ENOSPC:
+                raise OSError(errno.ENOSPC, f"{_SHM_DIR} is full: a chunk did not fit after {out.size} bytes; give "
+                              "the shared-memory file system more room (docker: --shm-size) or use fewer "
+                              "workers") from error
             raise
         return name, out.size
     data = dumps(obj)

@@ -92,6 +92,20 @@ def test_a_chunk_that_cannot_be_pickled_leaves_no_new_block(mode):
     assert _blocks_on_disk() - before == set()
 
 
+def test_a_full_shared_memory_directory_is_a_clear_error(monkeypatch):
+    # pwrite reports a full tmpfs as ENOSPC (a mapping would crash with SIGBUS instead).
+    import errno
+
+    def full(fd, data, offset):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    before = _blocks_on_disk()
+    monkeypatch.setattr(_blocks.os, "pwrite", full)
+    with pytest.raises(OSError, match="/dev/shm is full.*--shm-size"):
+        _blocks.write(_payload(1000), None)
+    assert _blocks_on_disk() - before == set()
+
+
 def test_write_pickles_as_dumps_does(pool, mode):
     # The bytes in the block are those of dumps (the compact array reduction), in both ways of writing.
     payload = {"a": np.arange(6.0).reshape(2, 3), "b": [np.zeros(0, dtype=bool)]}
