@@ -36,6 +36,7 @@ and benchmark presets calibrated to Matterport3D and ScanNet".
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -266,6 +267,12 @@ class Scene:
     def num_planes(self) -> int:
         """Number of plane instances P."""
         return int(self.plane_normals.shape[0])
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) read-only lowest and highest corner (metres) of the axis-aligned box holding every
+        vertex (computed once)."""
+        return _frozen(np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)]), np.float64)
 
     def plane_areas(self) -> np.ndarray:
         """(P,) area of each plane instance in square metres (sum of its triangles)."""

@@ -307,8 +307,7 @@ def _screen_block(preset: SyntheticPreset, scene, renderer, w1: Pose, w2: Pose, 
     # Candidates whose overlap must be 0 fail the window (when it excludes 0): they need no render.
     blind = np.zeros(len(w1), dtype=bool)
     if lo > 0 and len(w1):
-        bounds = np.stack([scene.vertices.min(axis=0), scene.vertices.max(axis=0)])
-        blind = _views_cannot_overlap(w1.R, w1.t, w2.R, w2.t, K_screen, preset.screen_resolution, bounds)
+        blind = _views_cannot_overlap(w1.R, w1.t, w2.R, w2.t, K_screen, preset.screen_resolution, scene.bounds)
     first = np.searchsorted(attempt, np.arange(A + 1))       # candidates of pose a: first[a] .. first[a + 1] - 1
     nxt = first[:-1].copy()                                   # next unscreened candidate of each pose
     passed = [[] for _ in range(A)]                           # screened candidates that passed, not yet fine-checked

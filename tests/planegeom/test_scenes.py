@@ -293,3 +293,10 @@ def test_scene_validation_errors():
         s.free_space(np.zeros((1, 3)), margin=-0.1)
     with pytest.raises(ValueError, match="points"):
         s.free_space(np.zeros((4, 2)))
+
+
+def test_scene_bounds_hold_every_vertex():
+    scene = generate_scene(np.random.default_rng(3), RoomConfig(l_shape_probability=1.0))
+    lo, hi = scene.bounds
+    assert np.array_equal(lo, scene.vertices.min(axis=0)) and np.array_equal(hi, scene.vertices.max(axis=0))
+    assert scene.bounds is scene.bounds and not scene.bounds.flags.writeable
