@@ -75,11 +75,10 @@ class _FileWriter:
         self.fd, self.size = fd, 0
 
     def write(self, data) -> int:
-        view, done = memoryview(data), 0
-        while done < len(view):
-            done += os.pwrite(self.fd, view[done:], self.size + done)
-        self.size += done
-        return done
+        view, start = memoryview(data), self.size
+        while self.size - start < len(view):   # a short write leaves the rest for the next call
+            self.size += os.pwrite(self.fd, view[self.size - start:], self.size)
+        return len(view)
 
 
 def dumps(obj) -> bytes:

@@ -99,11 +99,25 @@ def test_a_full_shared_memory_directory_is_a_clear_error(monkeypatch):
     def full(fd, data, offset):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    before = _blocks_on_disk()
+    before, pwrite = _blocks_on_disk(), os.pwrite
     monkeypatch.setattr(_blocks.os, "pwrite", full)
     with pytest.raises(OSError, match="/dev/shm is full.*--shm-size"):
         _blocks.write(_payload(1000), None)
     assert _blocks_on_disk() - before == set()
+
+    # As a tmpfs fills: a short write first, then ENOSPC; the message counts the bytes written.
+    calls = []
+
+    def filling(fd, data, offset):
+        calls.append(offset)
+        if len(calls) > 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return pwrite(fd, bytes(data[:100]), offset)
+
+    monkeypatch.setattr(_blocks.os, "pwrite", filling)
+    with pytest.raises(OSError, match="did not fit after 100 bytes"):
+        _blocks.write(_payload(1000), None)
+    assert calls == [0, 100] and _blocks_on_disk() - before == set()
 
 
 def test_write_pickles_as_dumps_does(pool, mode):
