@@ -19,6 +19,10 @@ Either way plain arrays are pickled as their raw bytes beside their dtype and sh
 small ones. Pickling and writing a ``mp3d-realistic-train`` chunk took a median of 104 us per pair
 this way against 192 with numpy's reduction, ``pickle.dumps`` and a new mapping, and unpickling it
 67 against 109 (21 interleaved rounds, one core).
+
+Blocks are named after the run's parent process, ``pg<pid in hex>_<4 random hex digits>`` (14
+characters with the leading slash, the most some BSDs allow), so the blocks of one run can be told
+apart from those of other runs on the machine (and found in ``/dev/shm`` if a run is killed).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import errno
 import io
 import os
 import pickle
+import secrets
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -39,6 +44,21 @@ _ROUND = 1 << 16
 
 #: Where POSIX shared-memory blocks are files (Linux), which ``write`` then writes to directly.
 _SHM_DIR = "/dev/shm" if os.path.isdir("/dev/shm") else None
+
+
+def owner_prefix(pid: int | None = None) -> str:
+    """The prefix of the names of the blocks of a run whose parent is process ``pid`` (default: this
+    one)."""
+    return f"pg{os.getpid() if pid is None else pid:x}_"
+
+
+def _new_block(prefix: str, size: int) -> shared_memory.SharedMemory:
+    """A new block of ``size`` bytes named ``prefix`` plus 4 random hex digits (drawn again on a clash)."""
+    while True:
+        try:
+            return shared_memory.SharedMemory(name=prefix + secrets.token_hex(2), create=True, size=size)
+        except FileExistsError:
+            continue
 
 
 def _block_size(nbytes: int) -> int:
@@ -89,14 +109,14 @@ def dumps(obj) -> bytes:
     return out.getvalue()
 
 
-def write(obj, offer: tuple[str, int] | None) -> tuple[str, int]:
+def write(obj, offer: tuple[str, int] | None, prefix: str) -> tuple[str, int]:
     """In a worker: pickle ``obj`` into the offered block (name, size in bytes), or into a new block
-    (which outlives this process's handle until the parent frees it). Returns (name of the block used,
-    size of the pickle in bytes)."""
+    named with the parent's ``prefix`` (``BlockPool.prefix``), which outlives this process's handle until
+    the parent frees it. Returns (name of the block used, size of the pickle in bytes)."""
     if _SHM_DIR is not None:
         new = None
         if offer is None:
-            new = shared_memory.SharedMemory(create=True, size=_ROUND)
+            new = _new_block(prefix, _ROUND)
             new.close()
         name = offer[0] if new is None else new.name
         out = _FileWriter(-1)
@@ -119,7 +139,7 @@ def write(obj, offer: tuple[str, int] | None) -> tuple[str, int]:
     if offer is not None and len(data) <= offer[1]:
         block = shared_memory.SharedMemory(name=offer[0])
     else:
-        block = shared_memory.SharedMemory(create=True, size=_block_size(len(data)))
+        block = _new_block(prefix, _block_size(len(data)))
     try:
         block.buf[:len(data)] = data
     finally:
@@ -128,9 +148,11 @@ def write(obj, offer: tuple[str, int] | None) -> tuple[str, int]:
 
 
 class BlockPool:
-    """The parent's side: the blocks it has read (kept mapped) and which of them are free."""
+    """The parent's side: the blocks it has read (kept mapped) and which of them are free; ``prefix``
+    names the blocks its workers make (``write``)."""
 
     def __init__(self):
+        self.prefix = owner_prefix()
         self._mapped: dict[str, shared_memory.SharedMemory] = {}
         self._free: list[str] = []
 

@@ -481,9 +481,10 @@ def _generate_chunk(args) -> list[PairItem]:
 
 def _generate_block(args) -> tuple[str, int]:
     """``_generate_chunk`` in a worker process, its items pickled into a shared-memory block
-    (``_blocks.write``; args end with the block the parent offers, or None)."""
-    *chunk_args, offer = args
-    return _blocks.write(_generate_chunk(chunk_args), offer)
+    (``_blocks.write``; args end with the block the parent offers, or None, and the prefix of new
+    blocks' names)."""
+    *chunk_args, offer, prefix = args
+    return _blocks.write(_generate_chunk(chunk_args), offer, prefix)
 
 
 def _parallel_chunks(preset: SyntheticPreset, seed: int, chunks: Iterator[list[int]], workers: int) -> Iterator[list[PairItem]]:
@@ -504,7 +505,7 @@ def _parallel_chunks(preset: SyntheticPreset, seed: int, chunks: Iterator[list[i
             chunk = next(chunks, None)
             if chunk is not None:
                 offer = blocks.offer()
-                window.append((pool.apply_async(_generate_block, ((preset, seed, chunk, offer),)), offer))
+                window.append((pool.apply_async(_generate_block, ((preset, seed, chunk, offer, blocks.prefix),)), offer))
             return chunk is not None
 
         try:

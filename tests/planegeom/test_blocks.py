@@ -9,8 +9,12 @@ from planegeom import _blocks
 pytestmark = pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to list shared-memory blocks in")
 
 
+#: The prefix of the blocks this process's runs make: other runs on the machine do not disturb the tests.
+PREFIX = _blocks.owner_prefix()
+
+
 def _blocks_on_disk() -> set[str]:
-    return set(os.listdir("/dev/shm"))
+    return {f for f in os.listdir("/dev/shm") if f.startswith(PREFIX)}
 
 
 @pytest.fixture
@@ -42,13 +46,27 @@ def test_block_size_holds_the_chunk_with_headroom():
         assert size % _blocks._ROUND == 0 and size >= n * _blocks._HEADROOM
 
 
+def test_blocks_are_named_after_the_run_that_owns_them(pool, mode, monkeypatch):
+    # pg<pid in hex>_<4 hex digits>: 14 characters with the leading slash, the BSD limit.
+    assert pool.prefix == PREFIX == f"pg{os.getpid():x}_" and _blocks.owner_prefix(0x400000) == "pg400000_"
+    name, _ = _blocks.write(_payload(3), None, PREFIX)
+    assert name.startswith(PREFIX) and len(name) == len(PREFIX) + 4 and len(_blocks.owner_prefix(0x400000)) + 5 == 14
+    pool.take((name, _), None)
+    # A name already taken is drawn again.
+    draws = iter([name[len(PREFIX):], name[len(PREFIX):], "beef" if not name.endswith("beef") else "f00d"])
+    monkeypatch.setattr(_blocks.secrets, "token_hex", lambda n: next(draws))
+    other, _ = _blocks.write(_payload(4), None, PREFIX)
+    assert other != name and other.startswith(PREFIX) and next(draws, None) is None
+    assert pool.take((other, _), None)["tag"] == 4
+
+
 def test_a_freed_block_is_offered_again_and_reused(pool, mode):
     assert pool.offer() is None                       # nothing to offer before a first chunk
-    handle = _blocks.write(_payload(100), None)
+    handle = _blocks.write(_payload(100), None, PREFIX)
     assert pool.take(handle, None)["tag"] == 100
     offer = pool.offer()
     assert offer[0] == handle[0] and offer[1] >= handle[1]
-    again = _blocks.write(_payload(90), offer)          # fits: written into the same block
+    again = _blocks.write(_payload(90), offer, PREFIX)  # fits: written into the same block
     assert again[0] == handle[0]
     out = pool.take(again, offer)
     assert out["tag"] == 90 and out["x"].tobytes() == np.arange(90, dtype=np.float64).tobytes()
@@ -56,10 +74,10 @@ def test_a_freed_block_is_offered_again_and_reused(pool, mode):
 
 
 def test_a_chunk_larger_than_its_block_grows_it_or_replaces_it(pool, mode):
-    small = _blocks.write(_payload(10), None)
+    small = _blocks.write(_payload(10), None, PREFIX)
     pool.take(small, None)
     offer = pool.offer()
-    big = _blocks.write(_payload(100_000), offer)      # 800 kB do not fit the 64 kB block
+    big = _blocks.write(_payload(100_000), offer, PREFIX)  # 800 kB do not fit the 64 kB block
     assert big[1] > offer[1]
     grown = mode == "file"                              # the worker grew the block's file
     assert (big[0] == small[0]) == grown and small[0].lstrip("/") in _blocks_on_disk()
@@ -68,7 +86,7 @@ def test_a_chunk_larger_than_its_block_grows_it_or_replaces_it(pool, mode):
     assert (small[0].lstrip("/") in _blocks_on_disk()) == grown
     offer = pool.offer()
     assert offer[0] == big[0] and offer[1] >= big[1] and pool.offer() is None
-    again = _blocks.write(_payload(50), offer)          # a small chunk after it: the tail is ignored
+    again = _blocks.write(_payload(50), offer, PREFIX)  # a small chunk after it: the tail is ignored
     assert again[0] == big[0] and pool.take(again, offer)["tag"] == 50
 
 
@@ -76,7 +94,7 @@ def test_close_frees_blocks_still_offered_and_those_not_loaded(mode):
     # A task that failed never hands its offered block back; close frees it with the others.
     before = _blocks_on_disk()
     pool = _blocks.BlockPool()
-    handles = [_blocks.write(_payload(k), None) for k in (5, 6, 7)]
+    handles = [_blocks.write(_payload(k), None, PREFIX) for k in (5, 6, 7)]
     assert len(_blocks_on_disk() - before) == 3
     for h in handles:
         assert pool.take(h, None, load=False) is None
@@ -88,7 +106,7 @@ def test_close_frees_blocks_still_offered_and_those_not_loaded(mode):
 def test_a_chunk_that_cannot_be_pickled_leaves_no_new_block(mode):
     before = _blocks_on_disk()
     with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
-        _blocks.write({"x": np.arange(3.0), "f": lambda: None}, None)
+        _blocks.write({"x": np.arange(3.0), "f": lambda: None}, None, PREFIX)
     assert _blocks_on_disk() - before == set()
 
 
@@ -102,7 +120,7 @@ def test_a_full_shared_memory_directory_is_a_clear_error(monkeypatch):
     before, pwrite = _blocks_on_disk(), os.pwrite
     monkeypatch.setattr(_blocks.os, "pwrite", full)
     with pytest.raises(OSError, match="/dev/shm is full.*--shm-size"):
-        _blocks.write(_payload(1000), None)
+        _blocks.write(_payload(1000), None, PREFIX)
     assert _blocks_on_disk() - before == set()
 
     # As a tmpfs fills: a short write first, then ENOSPC; the message counts the bytes written.
@@ -116,14 +134,14 @@ def test_a_full_shared_memory_directory_is_a_clear_error(monkeypatch):
 
     monkeypatch.setattr(_blocks.os, "pwrite", filling)
     with pytest.raises(OSError, match="did not fit after 100 bytes"):
-        _blocks.write(_payload(1000), None)
+        _blocks.write(_payload(1000), None, PREFIX)
     assert calls == [0, 100] and _blocks_on_disk() - before == set()
 
 
 def test_write_pickles_as_dumps_does(pool, mode):
     # The bytes in the block are those of dumps (the compact array reduction), in both ways of writing.
     payload = {"a": np.arange(6.0).reshape(2, 3), "b": [np.zeros(0, dtype=bool)]}
-    name, size = _blocks.write(payload, None)
+    name, size = _blocks.write(payload, None, PREFIX)
     pool.take((name, size), None, load=False)
     with pool._mapped[name].buf[:size] as view:
         assert bytes(view) == _blocks.dumps(payload)

@@ -175,8 +175,11 @@ def test_stream_continues_the_set_serial_or_parallel():
     assert first[0].problem.planes1.masks.shape[1:] == (24, 32)  # training streams: coarse masks
 
 
-def _shared_blocks() -> set[str]:
-    return set(os.listdir("/dev/shm"))
+def _shared_blocks(pid: int | None = None) -> set[str]:
+    """The shared-memory blocks of the runs of process ``pid`` (default: this one)."""
+    from planegeom import _blocks
+
+    return {f for f in os.listdir("/dev/shm") if f.startswith(_blocks.owner_prefix(pid))}
 
 
 @pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to list shared-memory blocks in")
@@ -208,18 +211,23 @@ def test_a_parallel_stream_left_open_does_not_hang_the_interpreter_at_exit(tmp_p
 
     script = tmp_path / "open_stream.py"
     script.write_text(_OPEN_STREAM_AT_EXIT)
-    before = _shared_blocks()
     from pathlib import Path
 
     import planegeom
 
     root = str(Path(planegeom.__file__).resolve().parents[1])   # this checkout, installed or not
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240, env=env)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "20"
-    assert "leaked" not in done.stderr
-    assert _shared_blocks() - before == set()
+    with subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True, env=env) as child:
+        try:
+            out, err = child.communicate(timeout=240)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            raise
+    assert child.returncode == 0, err
+    assert out.strip() == "20"
+    assert "leaked" not in err
+    assert _shared_blocks(child.pid) == set()
 
 
 def test_a_parallel_run_reuses_its_shared_memory_blocks(monkeypatch):
