@@ -92,7 +92,8 @@ ensure_venv() {
     pip_install "torch==2.13.0" -e ".[all]"
     "$VENV/bin/python" - <<'PY' || die "the installed environment is incomplete (see the error above)"
 import importlib
-for name in ("numpy", "scipy", "cv2", "nlopt", "numba", "torch", "open3d", "pytest", "hypothesis", "planegeom"):
+for name in ("numpy", "scipy", "cv2", "nlopt", "numba", "torch", "open3d", "threadpoolctl", "pytest", "hypothesis",
+             "planegeom"):
     importlib.import_module(name)
 import torch
 assert torch.__version__.startswith("2.13.0"), torch.__version__

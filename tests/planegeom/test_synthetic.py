@@ -390,6 +390,22 @@ def test_worker_processes_cast_rays_with_one_thread(monkeypatch):
     monkeypatch.setattr(synthetic, "_ray_threads", None)
     _, renderer, _ = synthetic._room_pairs(preset, 0, 0)
     assert renderer._threads == (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0)
+    import threadpoolctl
+
+    limits = []   # this test process keeps its BLAS threads
+    monkeypatch.setattr(threadpoolctl, "threadpool_limits", limits.append)
     synthetic._init_worker()
     _, renderer, _ = synthetic._room_pairs(preset, 0, 0)
-    assert renderer._threads == 1
+    assert renderer._threads == 1 and limits == [1]
+
+
+def test_worker_processes_run_blas_with_one_thread():
+    # OpenBLAS would start a thread per CPU in every worker (RGB shading's products are large enough).
+    import multiprocessing as mp
+
+    from threadpoolctl import threadpool_info
+
+    with mp.get_context("spawn").Pool(1, synthetic._init_worker) as pool:
+        pools = pool.apply(threadpool_info)
+    assert any(p["internal_api"] == "openblas" for p in pools), pools
+    assert all(p["num_threads"] == 1 for p in pools), pools
