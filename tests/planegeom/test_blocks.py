@@ -48,16 +48,17 @@ def test_block_size_holds_the_chunk_with_headroom():
 
 def test_blocks_are_named_after_the_run_that_owns_them(pool, mode, monkeypatch):
     # pg<pid in hex>_<4 hex digits>: 14 characters with the leading slash, the BSD limit.
-    assert pool.prefix == PREFIX == f"pg{os.getpid():x}_" and _blocks.owner_prefix(0x400000) == "pg400000_"
-    name, _ = _blocks.write(_payload(3), None, PREFIX)
-    assert name.startswith(PREFIX) and len(name) == len(PREFIX) + 4 and len(_blocks.owner_prefix(0x400000)) + 5 == 14
-    pool.take((name, _), None)
+    assert pool.prefix == PREFIX == f"pg{os.getpid():x}_"
+    assert len("/" + _blocks.owner_prefix(0x400000) + "beef") == 14   # Linux's largest pid
+    name, size = _blocks.write(_payload(3), None, PREFIX)
+    assert name.startswith(PREFIX) and len(name) == len(PREFIX) + 4
+    pool.take((name, size), None)
     # A name already taken is drawn again.
     draws = iter([name[len(PREFIX):], name[len(PREFIX):], "beef" if not name.endswith("beef") else "f00d"])
     monkeypatch.setattr(_blocks.secrets, "token_hex", lambda n: next(draws))
-    other, _ = _blocks.write(_payload(4), None, PREFIX)
+    other, size = _blocks.write(_payload(4), None, PREFIX)
     assert other != name and other.startswith(PREFIX) and next(draws, None) is None
-    assert pool.take((other, _), None)["tag"] == 4
+    assert pool.take((other, size), None)["tag"] == 4
 
 
 def test_a_freed_block_is_offered_again_and_reused(pool, mode):
