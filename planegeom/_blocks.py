@@ -101,11 +101,15 @@ class _FileWriter:
         return len(view)
 
 
+def _dump(obj, file) -> None:
+    _ChunkPickler(file, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+
+
 def dumps(obj) -> bytes:
     """``obj`` pickled as ``write`` pickles it (``pickle.loads`` reads it back, with equal arrays: the
     same dtype, shape, bytes and writeability)."""
     out = io.BytesIO()
-    _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    _dump(obj, out)
     return out.getvalue()
 
 
@@ -121,9 +125,9 @@ def write(obj, offer: tuple[str, int] | None, prefix: str) -> tuple[str, int]:
         name = offer[0] if new is None else new.name
         out = _FileWriter(-1)
         try:
-            out.fd = os.open(os.path.join(_SHM_DIR, name.lstrip("/")), os.O_WRONLY)
+            out.fd = os.open(os.path.join(_SHM_DIR, name), os.O_WRONLY)   # names carry no leading slash
             try:
-                _ChunkPickler(out, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+                _dump(obj, out)
             finally:
                 os.close(out.fd)
         except BaseException as error:

@@ -471,7 +471,8 @@ _ray_threads: int | None = None
 def _init_worker() -> None:
     """Set up a worker of a parallel run, one process per CPU: one thread for ray casting and for BLAS
     (OpenBLAS otherwise runs the large products of RGB shading on a thread per CPU in every worker: a
-    40-pair RGB set took 19 to 21 s with 2 workers against 15 s serially, and 9 to 11 s with this)."""
+    40-pair RGB set took 19 to 21 s with 2 workers against 12 to 15 s serially, and 9 to 11 s with
+    this)."""
     global _ray_threads
     from threadpoolctl import threadpool_limits
 
