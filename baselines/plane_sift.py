@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from planegeom import _checks
+from planegeom import validate
 from planegeom.problem import PairProblem
 
 __all__ = [
@@ -67,9 +67,9 @@ class PlaneSiftOptions:
 
     def __post_init__(self):
         for name in ("pixels_per_metre", "max_extent_px", "contrast_threshold", "sigma"):
-            _checks.finite_scalar(getattr(self, name), name, positive_only=True)
-        _checks.finite_scalar(self.ransac_threshold_frac, "ransac_threshold_frac", nonneg=True)
-        r = _checks.finite_scalar(self.ratio, "ratio", positive_only=True)
+            validate.finite_scalar(getattr(self, name), name, positive_only=True)
+        validate.finite_scalar(self.ransac_threshold_frac, "ransac_threshold_frac", nonneg=True)
+        r = validate.finite_scalar(self.ratio, "ratio", positive_only=True)
         if r > 1:
             raise ValueError(f"ratio: expected a value in (0, 1], got {r}")
         for name, low in (("erode_kernel", 1), ("erode_iterations", 0), ("min_affine_matches", 3)):
@@ -106,10 +106,10 @@ def lift_pixels(pixels, normal, offset, K) -> np.ndarray:
     pixels: (N, 2) (column, row); normal: (3,) unit; offset: metres; K: (3, 3). Returns (N, 3) metres;
     rows whose ray does not meet the plane in front of the camera (n . K^-1 u~ <= 0) are NaN.
     """
-    px = _checks.as_float(pixels, "pixels", trailing=(2,))
-    n = _checks.unit_vectors(normal, "normal")
-    d = _checks.finite_scalar(offset, "offset")
-    K = _checks.as_float(K, "K", trailing=(3, 3))
+    px = validate.as_float(pixels, "pixels", trailing=(2,))
+    n = validate.unit_vectors(normal, "normal")
+    d = validate.finite_scalar(offset, "offset")
+    K = validate.as_float(K, "K", trailing=(3, 3))
     rays = _rays(px, K)
     den = rays @ n
     out = np.full(rays.shape, np.nan)
@@ -242,7 +242,7 @@ def plane_keypoint_matches(image1, image2, planes1, planes2, matches, K, options
     for col, ps, tag in ((0, planes1, "planes1"), (1, planes2, "planes2")):
         if m.size and (m[:, col].min() < 0 or m[:, col].max() >= len(ps)):
             raise ValueError(f"matches: column {col} indexes {tag} ({len(ps)} planes) out of range")
-    K = _checks.as_float(K, "K", trailing=(3, 3))
+    K = validate.as_float(K, "K", trailing=(3, 3))
     cache: dict[tuple[int, int], PlaneFeatures] = {}
 
     def features(view: int, i: int) -> PlaneFeatures:

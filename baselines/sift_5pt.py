@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planegeom import _checks
+from planegeom import validate
 from planegeom.keypoints import FeatureCache, SiftOptions, check_matching_options, image_matches, require_images
 from planegeom.pose import Pose
 from planegeom.problem import RefineResult
@@ -54,11 +54,11 @@ def essential_pose(points1, points2, K, options: Sift5ptOptions = Sift5ptOptions
     """
     import cv2
 
-    p1 = _checks.as_float(points1, "points1", trailing=(2,))
-    p2 = _checks.as_float(points2, "points2", trailing=(2,))
+    p1 = validate.as_float(points1, "points1", trailing=(2,))
+    p2 = validate.as_float(points2, "points2", trailing=(2,))
     if p1.ndim != 2 or p1.shape != p2.shape:
         raise ValueError(f"points1, points2: expected two arrays (N, 2) of the same shape, got {p1.shape} and {p2.shape}")
-    K = _checks.as_float(K, "K", trailing=(3, 3))
+    K = validate.as_float(K, "K", trailing=(3, 3))
     if len(p1) < max(5, options.min_inliers):
         return None
     E, mask = cv2.findEssentialMat(p1, p2, K, method=cv2.USAC_MAGSAC, prob=options.ransac_confidence,
@@ -90,6 +90,6 @@ class Sift5ptRefiner(ImageRefiner):
         points1, points2 = image_matches(image1, image2, self.options.sift, self.options.ratio, cache)
         est = essential_pose(points1, points2, p.K, self.options)
         if est is None:
-            return RefineResult(Pose._unchecked(np.eye(3), p.initial.t), status="failed")
+            return RefineResult(Pose.trusted(np.eye(3), p.initial.t), status="failed")
         R, t_unit, _ = est
-        return RefineResult(Pose._unchecked(R, t_unit * np.linalg.norm(p.initial.t)), status="ok")
+        return RefineResult(Pose.trusted(R, t_unit * np.linalg.norm(p.initial.t)), status="ok")

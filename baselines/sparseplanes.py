@@ -62,6 +62,6 @@ class SparsePlanesRefiner(Refiner):
             n2, d2 = p.planes2.normals[A[:, 1]], p.planes2.offsets[A[:, 1]]
             res = sparseplanes_continuous(disc.pose.R, disc.pose.t, n1, d1, n2, d2, keypoints=keypoints, K=p.K,
                                           options=cont)
-            out.append(RefineResult(Pose._unchecked(res.R, res.t), matches=A, iterations=res.nfev,
+            out.append(RefineResult(Pose.trusted(res.R, res.t), matches=A, iterations=res.nfev,
                                     status=STATUS[res.status]))
         return out

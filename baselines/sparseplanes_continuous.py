@@ -47,9 +47,10 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import huber
 
-from planegeom import _checks
+from planegeom import validate
 from planegeom.pose import Pose
-from planegeom.problem import MP3D_K, RefineResult
+from planegeom.camera import MP3D_K
+from planegeom.problem import RefineResult
 from planegeom.refiners import Refiner
 
 from .plane_sift import PlaneSiftOptions, problem_keypoint_matches
@@ -84,8 +85,8 @@ class ContinuousOptions:
     sift: PlaneSiftOptions = field(default_factory=PlaneSiftOptions)
 
     def __post_init__(self):
-        _checks.finite_scalar(self.huber_delta, "huber_delta", positive_only=True)
-        _checks.finite_scalar(self.rot_prior_weight, "rot_prior_weight", nonneg=True)
+        validate.finite_scalar(self.huber_delta, "huber_delta", positive_only=True)
+        validate.finite_scalar(self.rot_prior_weight, "rot_prior_weight", nonneg=True)
         if self.max_nfev is not None and (isinstance(self.max_nfev, bool) or not isinstance(self.max_nfev, (int, np.integer))
                                           or self.max_nfev < 1):
             raise ValueError(f"max_nfev: expected None or a positive integer, got {self.max_nfev!r}")
@@ -143,8 +144,8 @@ def _keypoint_arrays(keypoints, M: int, n1, n2, K):
     for i, pair in enumerate(keypoints):
         if len(pair) != 2:
             raise ValueError(f"keypoints: item {i} must be a pair (pixels1 (k, 2), pixels2 (k, 2))")
-        p1 = _checks.as_float(pair[0], f"keypoints[{i}][0]", trailing=(2,))
-        p2 = _checks.as_float(pair[1], f"keypoints[{i}][1]", trailing=(2,))
+        p1 = validate.as_float(pair[0], f"keypoints[{i}][0]", trailing=(2,))
+        p2 = validate.as_float(pair[1], f"keypoints[{i}][1]", trailing=(2,))
         if p1.ndim != 2 or p1.shape != p2.shape:
             raise ValueError(f"keypoints: item {i} must hold two (k, 2) arrays of equal length, got {p1.shape} and {p2.shape}")
         r1 = np.concatenate([p1, np.ones((len(p1), 1))], axis=1) @ Kinv.T
@@ -169,18 +170,18 @@ class ContinuousObjective:
 
     def __init__(self, R0, n1, n2, keypoints=None, K=MP3D_K, *, huber_delta: float = 0.01,
                  rot_prior_weight: float = 1.0):
-        R0 = _checks.rotations(R0, "R0")
+        R0 = validate.rotations(R0, "R0")
         if R0.shape != (3, 3):
             raise ValueError(f"R0: expected one rotation (3, 3), got {R0.shape}")
-        n1 = _checks.unit_vectors(n1, "n1")
-        n2 = _checks.unit_vectors(n2, "n2")
+        n1 = validate.unit_vectors(n1, "n1")
+        n2 = validate.unit_vectors(n2, "n2")
         if n1.ndim != 2 or n1.shape != n2.shape:
             raise ValueError(f"n1, n2: expected two (M, 3) arrays of the same shape, got {n1.shape} and {n2.shape}")
-        K = _checks.as_float(K, "K", trailing=(3, 3))
+        K = validate.as_float(K, "K", trailing=(3, 3))
         if K.shape != (3, 3) or abs(np.linalg.det(K)) < 1e-12:
             raise ValueError(f"K: expected an invertible (3, 3) matrix, got {K.tolist()}")
-        self._delta = _checks.finite_scalar(huber_delta, "huber_delta", positive_only=True)
-        self._lam = _checks.finite_scalar(rot_prior_weight, "rot_prior_weight", nonneg=True)
+        self._delta = validate.finite_scalar(huber_delta, "huber_delta", positive_only=True)
+        self._lam = validate.finite_scalar(rot_prior_weight, "rot_prior_weight", nonneg=True)
         self._R0, self._n1, self._n2 = R0, n1, n2
         self._M = n1.shape[0]
         self._u1, self._u2, self._plane = _keypoint_arrays(keypoints, self._M, n1, n2, K)
@@ -216,12 +217,12 @@ def sparseplanes_continuous(R0, t0, n1, d1, n2, d2, keypoints=None, K=MP3D_K,
     """
     if not isinstance(options, ContinuousOptions):
         raise ValueError(f"options: expected ContinuousOptions, got {type(options).__name__}")
-    arrays, _ = _checks.correspondences(n1=n1, d1=d1, n2=n2, d2=d2)
+    arrays, _ = validate.correspondences(n1=n1, d1=d1, n2=n2, d2=d2)
     n1, d1, n2, d2 = arrays["n1"], arrays["d1"], arrays["n2"], arrays["d2"]
     if n1.ndim != 2:
         raise ValueError(f"n1: expected one problem's correspondences (M, 3), got {n1.shape}")
-    R0 = _checks.rotations(R0, "R0")
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
+    R0 = validate.rotations(R0, "R0")
+    t0 = validate.as_float(t0, "t0", trailing=(3,))
     if R0.shape != (3, 3) or t0.shape != (3,):
         raise ValueError(f"R0, t0: expected (3, 3) and (3,), got {R0.shape} and {t0.shape}")
     M = n1.shape[0]
@@ -254,5 +255,5 @@ class SparsePlanesExactRefiner(Refiner):
             keypoints = problem_keypoint_matches(p, p.matches, self.options.sift) if p.num_matches else None
             res = sparseplanes_continuous(p.initial.R, p.initial.t, *p.correspondences(), keypoints=keypoints, K=p.K,
                                           options=self.options)
-            out.append(RefineResult(Pose._unchecked(res.R, res.t), iterations=res.nfev, status=STATUS[res.status]))
+            out.append(RefineResult(Pose.trusted(res.R, res.t), iterations=res.nfev, status=STATUS[res.status]))
         return out

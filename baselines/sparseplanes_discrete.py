@@ -46,7 +46,7 @@ from functools import cache
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from planegeom import _checks
+from planegeom import validate
 from planegeom.pose import Pose
 from planegeom.problem import PairProblem, RefineResult
 from planegeom.refiners import Refiner
@@ -89,16 +89,16 @@ class DiscreteOptions:
 
     def __post_init__(self):
         for name in ("embedding_weight", "normal_weight", "offset_weight", "offset_eps"):
-            _checks.finite_scalar(getattr(self, name), name, nonneg=True)
-        _checks.finite_scalar(self.offset_clamp_m, "offset_clamp_m", positive_only=True)
-        thr = _checks.finite_scalar(self.match_threshold, "match_threshold")
+            validate.finite_scalar(getattr(self, name), name, nonneg=True)
+        validate.finite_scalar(self.offset_clamp_m, "offset_clamp_m", positive_only=True)
+        thr = validate.finite_scalar(self.match_threshold, "match_threshold")
         if not 0.0 <= thr <= 1.0:
             raise ValueError(f"match_threshold: expected a value in [0, 1], got {thr}")
         w = self.score_weights
         if not isinstance(w, tuple) or len(w) != 4:
             raise ValueError(f"score_weights: expected a tuple of 4 numbers, got {w!r}")
         for v in w:
-            _checks.finite_scalar(v, "score_weights")
+            validate.finite_scalar(v, "score_weights")
         if not isinstance(self.prune, bool):
             raise ValueError(f"prune: expected a bool, got {self.prune!r}")
 
@@ -133,7 +133,7 @@ class DiscreteResult:
 
 
 def _unit_embeddings(e, name: str, count: int) -> np.ndarray:
-    e = _checks.as_float(e, name, min_ndim=2)
+    e = validate.as_float(e, name, min_ndim=2)
     if e.ndim != 2 or e.shape[0] != count:
         raise ValueError(f"{name}: expected shape ({count}, D), got {e.shape}")
     norms = np.linalg.norm(e, axis=1)
@@ -151,8 +151,8 @@ def plane_distances(n1, d1, e1, n2, d2, e2, R, t, options: DiscreteOptions = Dis
     """
     arrs = {}
     for tag, n, d in (("1", n1, d1), ("2", n2, d2)):
-        n = _checks.unit_vectors(n, f"n{tag}")
-        d = _checks.positive(d, f"d{tag}")
+        n = validate.unit_vectors(n, f"n{tag}")
+        d = validate.positive(d, f"d{tag}")
         if n.ndim != 2 or d.shape != n.shape[:1]:
             raise ValueError(f"n{tag}, d{tag}: expected (N, 3) and (N,), got {n.shape} and {d.shape}")
         arrs[tag] = (n, d)
@@ -161,8 +161,8 @@ def plane_distances(n1, d1, e1, n2, d2, e2, R, t, options: DiscreteOptions = Dis
     e2 = _unit_embeddings(e2, "e2", n2.shape[0])
     if e1.shape[1] != e2.shape[1]:
         raise ValueError(f"e1, e2: embedding sizes differ, {e1.shape[1]} vs {e2.shape[1]}")
-    R = _checks.rotations(R, "R")
-    t = _checks.as_float(t, "t", trailing=(3,))
+    R = validate.rotations(R, "R")
+    t = validate.as_float(t, "t", trailing=(3,))
     if R.ndim != 3 or t.shape != (R.shape[0], 3):
         raise ValueError(f"R, t: expected (H, 3, 3) and (H, 3), got {R.shape} and {t.shape}")
     o = options
@@ -202,7 +202,7 @@ def integer_costs(D, cost_threshold: int = 300) -> np.ndarray:
 def km_assignment(D, cost_threshold: int = 300) -> np.ndarray:
     """KMSolver on one distance matrix D (N1, N2): the min-cost assignment of the capped integer costs,
     keeping the pairs whose cost is <= cost_threshold. Returns (K, 2) int64 pairs sorted by row."""
-    D = _checks.as_float(D, "D", min_ndim=2)
+    D = validate.as_float(D, "D", min_ndim=2)
     if D.ndim != 2:
         raise ValueError(f"D: expected one matrix (N1, N2), got {D.shape}")
     if D.size == 0:
@@ -245,7 +245,7 @@ def discrete_search(n1, d1, e1, n2, d2, e2, R, t, log_p_t, log_p_r,
     each hypothesis' translation and rotation bins (-inf allowed). With no plane in a view, no pair
     can match and the prior alone decides.
     """
-    R = _checks.rotations(R, "R")
+    R = validate.rotations(R, "R")
     H = R.shape[0] if R.ndim == 3 else -1
     lpt = np.asarray(log_p_t, dtype=np.float64)
     lpr = np.asarray(log_p_r, dtype=np.float64)
@@ -348,7 +348,7 @@ def sparseplanes_discrete(problem: PairProblem, options: DiscreteOptions = Discr
     res = discrete_search(problem.planes1.normals, problem.planes1.offsets, e1, problem.planes2.normals,
                           problem.planes2.offsets, e2, R_grid[ti, ri], t_grid[ti, ri], lpt, lpr, options)
     r, t = int(ri[res.index]), int(ti[res.index])
-    return DiscreteResult(r, t, Pose._unchecked(R_grid[t, r], t_grid[t, r]), res.assignment, res.score, res.num_solved)
+    return DiscreteResult(r, t, Pose.trusted(R_grid[t, r], t_grid[t, r]), res.assignment, res.score, res.num_solved)
 
 
 def discrete_status(problem: PairProblem, assignment: np.ndarray) -> str:

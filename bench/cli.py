@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     cmp_ = sub.add_parser("compare", help="every registered refiner side by side on a synthetic set (the main job)")
-    cmp_.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synthetic.PRESETS)")
+    cmp_.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synth.PRESETS)")
     cmp_.add_argument("--pairs", type=_positive_int, default=100)
     cmp_.add_argument("--subset", action="store_true", help="the first 100 pairs (the default size)")
     cmp_.add_argument("--seed", type=int, default=0)
@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.set_defaults(func=_compare)
 
     gen = sub.add_parser("generate", help="generate a synthetic pair set (npz) and report its statistics")
-    gen.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synthetic.PRESETS)")
+    gen.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synth.PRESETS)")
     gen.add_argument("--n", type=_positive_int, default=1000, help="number of pairs")
     gen.add_argument("--subset", action="store_true", help="the first 100 pairs only (overrides --n)")
     gen.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 """Every registered refiner side by side on a synthetic benchmark set, in the paper's table layout.
 
-The set is generated from a preset (``planegeom.synthetic``; by default the first 100 pairs of
+The set is generated from a preset (``planegeom.synth``; by default the first 100 pairs of
 ``mp3d-like`` with 640 x 480 images, so that pixel-based refiners run too) or read from a file
 written by ``planegeom generate``. Each refiner that the problems can serve runs on every pair;
 refiners marked ``slow`` (the SparsePlanes replicas, seconds per pair) run on the first
@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import planegeom as pg
+import planegeom.synth
 
 __all__ = ["CompareConfig", "MethodRun", "run_compare", "format_compare", "paper_rows"]
 
@@ -64,8 +65,8 @@ class MethodRun:
 
 def _items(config: CompareConfig):
     if config.data:
-        return list(pg.load_dataset(config.data)[: config.pairs])
-    from planegeom.synthetic import generate, get_preset
+        return list(pg.synth.load_dataset(config.data)[: config.pairs])
+    from planegeom.synth import generate, get_preset
 
     preset = get_preset(config.preset).replace(rgb=config.rgb)
     return generate(preset, config.pairs, config.seed, workers=config.workers)

@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 import planegeom as pg
+import planegeom.synth
 
 __all__ = ["run_core_throughput", "format_report", "TARGETS"]
 
@@ -68,7 +69,7 @@ def _times(stages: dict, repeats: int) -> dict:
 def run_core_throughput(pairs: int = 10_000, planes: int = 8, repeats: int = 7, seed: int = 0) -> dict:
     """Run the micro-benchmark; returns a JSON-ready report with seconds and pairs/s per stage."""
     pinned = _pin_one_core()
-    P = pg.random_pairs(pairs, pg.RandomPairsConfig(num_planes=planes, outlier_ratio=0.4, normal_noise_deg=3.0,
+    P = pg.synth.random_pairs(pairs, pg.synth.RandomPairsConfig(num_planes=planes, outlier_ratio=0.4, normal_noise_deg=3.0,
                                                     offset_noise_m=0.05), seed=seed)
     R0, t0, n1, d1, n2, d2 = P.R0, P.t0, P.n1, P.d1, P.n2, P.d2
     scorer = pg.SoftInlierScorer()

@@ -1,6 +1,6 @@
 """Every registered refiner side by side on random plane sets, printed as the paper's table.
 
-Problems come from ``planegeom.random_pairs`` (random planes, Gaussian plane noise, a share of wrong
+Problems come from ``planegeom.synth.random_pairs`` (random planes, Gaussian plane noise, a share of wrong
 correspondences, a perturbed initial pose). Each refiner runs ``refine_batch`` over all pairs; the
 time column is the batch wall time divided by the number of pairs.
 """
@@ -12,13 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 import planegeom as pg
+import planegeom.synth
 
 __all__ = ["DemoConfig", "DEMO_PROBLEMS", "run_demo", "format_demo"]
 
 
 #: The demo's problems: 8 correspondences per pair, 40 % of them wrong, 3 deg / 5 cm plane noise and an
 #: initial pose off by |N(0, 15 deg)| and N(0, 0.6 m) per axis.
-DEMO_PROBLEMS = pg.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=3.0, offset_noise_m=0.05,
+DEMO_PROBLEMS = pg.synth.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=3.0, offset_noise_m=0.05,
                                      init_rot_noise_deg=15.0, init_trans_noise_m=0.6)
 
 
@@ -28,7 +29,7 @@ class DemoConfig:
 
     pairs: int = 2000
     seed: int = 0
-    problems: pg.RandomPairsConfig = DEMO_PROBLEMS
+    problems: pg.synth.RandomPairsConfig = DEMO_PROBLEMS
 
 
 def run_demo(config: DemoConfig = DemoConfig(), methods=None):
@@ -37,7 +38,7 @@ def run_demo(config: DemoConfig = DemoConfig(), methods=None):
     Returns (summaries, ms per pair) keyed by refiner name; the time is each refiner's batch time
     divided by the number of pairs.
     """
-    P = pg.random_pairs(config.pairs, config.problems, seed=config.seed)
+    P = pg.synth.random_pairs(config.pairs, config.problems, seed=config.seed)
     problems = P.problems()
     summaries, ms_per_pair = {}, {}
     # Every refiner that runs on plane-only problems in milliseconds, the baseline first.

@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 
-from planegeom.calibration import format_report, set_statistics, targets_for
-from planegeom.dataset import save_dataset
-from planegeom.synthetic import generate, get_preset, preset_meta
+from planegeom.synth import format_report, set_statistics, targets_for
+from planegeom.synth import save_dataset
+from planegeom.synth import generate, get_preset, preset_meta
 
 __all__ = ["run_generate", "plot_distributions"]
 

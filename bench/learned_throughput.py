@@ -20,7 +20,7 @@ and the Soft / Avg fusions). It matches ``torch.utils.flop_counter.FlopCounterMo
 submodule (tests/bench/test_learned_throughput.py). The target of the issue is batched GFLOP/s >=
 50 % of the matmul reference.
 
-Inputs are ``planegeom.random_pairs`` problems converted to the head's convention (Habitat pose,
+Inputs are ``planegeom.synth.random_pairs`` problems converted to the head's convention (Habitat pose,
 OpenCV n*d planes, ``planegeom.adapters``); random weights from a fixed torch seed. Timing: one
 warm-up round, then ``repeats`` rounds that visit every measure in turn (``bench.core_throughput``),
 median reported.
@@ -34,7 +34,7 @@ import numpy as np
 
 from planegeom.adapters import planes_to_nd, pose_to_official
 from planegeom.pose import Pose
-from planegeom.random_pairs import RandomPairsConfig, random_pairs
+from planegeom.synth import RandomPairsConfig, random_pairs
 
 from .core_throughput import _times
 

@@ -6,7 +6,7 @@ machine's CPUs (``workers``, by default 2, one per CPU of the reference machine)
 in a process pinned to one CPU; each training stream (by default all four: ``mp3d-train`` and
 ``scannet-train`` with oracle matching, ``mp3d-realistic-train`` and ``scannet-realistic-train`` with the
 Sinkhorn matcher, the ones ``planegeom train`` reads) is timed serially (pinned) and with ``workers`` processes
-(``planegeom.synthetic.stream(..., workers=N)``), after a warm-up that imports and starts everything;
+(``planegeom.synth.stream(..., workers=N)``), after a warm-up that imports and starts everything;
 beside a parallel stream's rate go its CPU time per pair and how busy its least busy worker was, which
 tell a slow host (more CPU time per pair) from a waiting worker.
 ``run_stage_times`` splits one preset's time per pair into its stages (the room, ray casting, screening,
@@ -20,7 +20,7 @@ import contextlib
 import os
 import time
 
-from planegeom.synthetic import generate, stream
+from planegeom.synth import generate, stream
 
 from .core_throughput import _pin_one_core
 
@@ -115,7 +115,7 @@ def format_synthetic_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-#: Stages of a pair, as (label, functions of ``planegeom.synthetic`` whose time they are).
+#: Stages of a pair, as (label, functions of ``planegeom.synth.camera_search`` whose time they are).
 _STAGES = (("room (scene generation)", ("generate_scene",)),
            ("ray casting", ("_render_pairs",)),
            ("screening (shared planes, overlap)", ("shared_planes", "image_overlap")),
@@ -126,11 +126,11 @@ def run_stage_times(preset: str = "mp3d-train", pairs: int = 512, seed: int = 0)
     """{stage: ms per pair} of ``pairs`` pairs of ``preset`` generated serially in a process pinned to
     one CPU (after a warm-up room), with "total"; the stages are exclusive and sum to the total.
 
-    Stage times come from wrapping the named functions of ``planegeom.synthetic`` for the run; "camera
+    Stage times come from wrapping the named functions of ``planegeom.synth`` for the run; "camera
     pairs, other" is the rest of the per-room search (placements, free-space tests, relative poses, the
     ray-casting scene), "observation models" everything outside the per-room search.
     """
-    import planegeom.synthetic as synthetic
+    from planegeom.synth import camera_search, generate, observations
 
     spent = collections.Counter()
 
@@ -143,20 +143,21 @@ def run_stage_times(preset: str = "mp3d-train", pairs: int = 512, seed: int = 0)
                 spent[name] += time.perf_counter() - start
         return wrapper
 
-    names = [n for _, group in _STAGES for n in group] + ["_room_pairs"]
+    # (module, name): the names are looked up in these modules' namespaces when a pair is made.
+    wrapped = [(camera_search, n) for _, group in _STAGES for n in group] + [(observations, "room_camera_pairs")]
     with _one_core(), contextlib.ExitStack() as stack:
-        for name in names:
-            original = getattr(synthetic, name)
-            setattr(synthetic, name, timed(name, original))
-            stack.callback(setattr, synthetic, name, original)
-        synthetic.generate(preset, 16, seed + 1)  # warm-up
+        for module, name in wrapped:
+            original = getattr(module, name)
+            setattr(module, name, timed(name, original))
+            stack.callback(setattr, module, name, original)
+        generate(preset, 16, seed + 1)  # warm-up
         spent.clear()
         start = time.perf_counter()
-        synthetic.generate(preset, pairs, seed)
+        generate(preset, pairs, seed)
         total = time.perf_counter() - start
     ms = {label: 1e3 * sum(spent[n] for n in group) / pairs for label, group in _STAGES}
-    ms["camera pairs, other"] = 1e3 * spent["_room_pairs"] / pairs - sum(ms.values())
-    ms["observation models"] = 1e3 * (total - spent["_room_pairs"]) / pairs
+    ms["camera pairs, other"] = 1e3 * spent["room_camera_pairs"] / pairs - sum(ms.values())
+    ms["observation models"] = 1e3 * (total - spent["room_camera_pairs"]) / pairs
     ms["total"] = 1e3 * total / pairs
     return ms
 

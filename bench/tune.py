@@ -14,7 +14,7 @@ import itertools
 import numpy as np
 
 import planegeom as pg
-from planegeom.synthetic import generate
+from planegeom.synth import generate
 
 __all__ = ["GRIDS", "run_tune", "format_tune"]
 

@@ -15,7 +15,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from planegeom import _checks
+from planegeom import validate
 
 __all__ = ["CONFIGS", "FAMILY_WEIGHTS", "Stage", "TrainConfig", "family_of", "get_config"]
 
@@ -24,7 +24,7 @@ FAMILY_WEIGHTS = {"mp3d": (0.5, 0.1), "scannet": (1.0, 0.5)}
 
 
 def _positive_int(name: str, v) -> None:
-    _checks.integer(v, name, minimum=1)
+    validate.integer(v, name, minimum=1)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from planegeom.oneplane import FUSIONS
+from planegeom.oneplane_ransac import FUSIONS
 
 from . import _checks
 from .geometry import geometry_rows, hypothesis_costs, normal_angle_and_offset, quat_wxyz_to_matrix

@@ -143,7 +143,7 @@ class NopeSACRefiner(Refiner):
 
     def _initial_poses(self, problems) -> Pose:
         """The poses the head starts from (AIM embeds them): the problems' initial poses."""
-        return Pose._unchecked(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
+        return Pose.trusted(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
 
     def _solve_chunk(self, problems, head):
         for i, p in enumerate(problems):
@@ -208,7 +208,7 @@ class NopeSACClsRefiner(NopeSACRefiner):
                 raise ValueError(f"problems: item {i} has no template_probs; nopesac-cls starts from the top-1 template")
             rot, trans = p.template_probs
             poses.append(load_templates(p.template_set).pose(int(np.argmax(rot)), int(np.argmax(trans))))
-        return Pose._unchecked(np.stack([q.R for q in poses]), np.stack([q.t for q in poses]))
+        return Pose.trusted(np.stack([q.R for q in poses]), np.stack([q.t for q in poses]))
 
 
 NopeSACSoftRefiner = _make("soft", "soft", "NopeSACSoftRefiner")

@@ -104,7 +104,7 @@ def _pairs_nd(ps1, ps2, matches) -> tuple[np.ndarray, np.ndarray]:
 
 
 def prepare(items) -> list[PreparedPair]:
-    """``PreparedPair``s of ``PairItem``s (from ``planegeom.synthetic.generate`` or ``load_dataset``)."""
+    """``PreparedPair``s of ``PairItem``s (from ``planegeom.synth.generate`` or ``load_dataset``)."""
     out = []
     for i, item in enumerate(items):
         pr, gt = getattr(item, "problem", None), getattr(item, "gt", None)
@@ -340,7 +340,7 @@ def _load_prepared(path: Path, meta: dict) -> list[PreparedPair]:
 def training_data(config: TrainConfig, family: str, out_dir: Path, *, workers: int = 1, progress: bool = True):
     """(train, val) ``PreparedPair`` lists; the pairs are generated once and cached in ``out_dir`` as
     ``{preset}-seed{seed}-n{count}.pt`` (the prepared arrays only, read with ``weights_only=True``)."""
-    from planegeom.synthetic import DATA_VERSION, generate
+    from planegeom.synth import DATA_VERSION, generate
 
     def one(n, seed):
         pairs = []

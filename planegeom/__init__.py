@@ -9,7 +9,15 @@ The geometry-first core (numpy / scipy; never torch). Conventions, used everywhe
   view 2 gives ``n' = R n`` and the signed offset ``d' = d + n' . t``;
 * quaternions are (w, x, y, z); the official / SparsePlanes Habitat frames are converted only in
   ``planegeom.adapters``.
+
+``import planegeom`` loads the geometry core only (numpy, scipy, OpenCV): no torch, Open3D, numba or
+synthetic-data module. The synthetic benchmark lives in ``planegeom.synth`` (imported when asked for),
+learned refiners in ``learned``, competitors in ``baselines``; ``planegeom.refiners.get(name)`` finds
+them all by name.
 """
+
+import importlib as _importlib
+import warnings as _warnings
 
 from ._version import __version__
 from .adapters import (
@@ -33,7 +41,7 @@ from .metrics import (
     rotation_error_deg,
     translation_error_m,
 )
-from .oneplane import (
+from .oneplane_ransac import (
     FUSIONS,
     HypothesisGenerator,
     HypothesisScorer,
@@ -45,8 +53,8 @@ from .oneplane import (
 )
 from .planes import DEFAULT_RANK_TOL, PlaneSet, canonical_planes, normal_rank, warp_planes
 from .pose import Pose
-from .problem import MP3D_K, PairProblem, RefineResult, pad_problems
-from .random_pairs import RandomPairs, RandomPairsConfig, random_pairs
+from .camera import MP3D_IMAGE_SIZE, MP3D_K, MP3D_UP_AXIS, pixel_rays, scale_intrinsics
+from .problem import PairProblem, RefineResult, pad_problems
 from .ransac import RansacOptions, RansacResult, ransac_planes
 from .rotations import (
     matrix_to_quat_wxyz,
@@ -56,10 +64,7 @@ from .rotations import (
     rotation_between,
     rotation_mean,
 )
-from . import observe, refiners, synthetic
-from .scenes import PLANE_KINDS, RoomConfig, Scene, generate_scene
-from .dataset import Dataset, GroundTruth, PairItem, load_dataset, save_dataset
-from .problem import MP3D_UP_AXIS
+from . import refiners, validate
 from .templates import PoseTemplates, load_templates
 from .solvers import (
     PlanePoseFit,
@@ -75,20 +80,13 @@ from .solvers import (
 __all__ = [
     "__version__",
     "refiners",
-    "observe",
-    "synthetic",
-    "PLANE_KINDS",
-    "RoomConfig",
-    "Scene",
-    "generate_scene",
-    "Dataset",
-    "GroundTruth",
-    "PairItem",
-    "load_dataset",
-    "save_dataset",
     "PoseTemplates",
     "load_templates",
+    "MP3D_IMAGE_SIZE",
     "MP3D_K",
+    "pixel_rays",
+    "scale_intrinsics",
+    "validate",
     "MP3D_UP_AXIS",
     "PairProblem",
     "RefineResult",
@@ -133,9 +131,6 @@ __all__ = [
     "project_to_so3",
     "quat_wxyz_to_matrix",
     "quaternion_error_deg",
-    "random_pairs",
-    "RandomPairs",
-    "RandomPairsConfig",
     "ransac_planes",
     "RansacOptions",
     "RansacResult",
@@ -154,3 +149,25 @@ __all__ = [
     "TranslationFit",
     "warp_planes",
 ]
+
+
+#: Old names of the data wing, importable from ``planegeom`` for one more release: name -> new home.
+_MOVED = {name: f"planegeom.synth.{name}" for name in (
+    "PLANE_KINDS", "RoomConfig", "Scene", "generate_scene", "Dataset", "GroundTruth", "PairItem", "load_dataset",
+    "save_dataset", "random_pairs", "RandomPairs", "RandomPairsConfig", "generate", "stream", "PRESETS", "get_preset")}
+_MOVED.update(synthetic="planegeom.synth", observe="planegeom.synth.observe")
+
+
+def __getattr__(name):
+    # PEP 562: the data wing is imported on first use (and its old names warn).
+    if name == "synth":
+        return _importlib.import_module("planegeom.synth")
+    if name not in _MOVED:
+        raise AttributeError(f"module 'planegeom' has no attribute {name!r}")
+    new = _MOVED[name]
+    _warnings.warn(f"planegeom.{name} is now {new}; the old name goes in the next release", DeprecationWarning,
+                   stacklevel=2)
+    if name in ("synthetic", "observe"):
+        return _importlib.import_module(new)
+    module, _, attr = new.rpartition(".")
+    return getattr(_importlib.import_module(module), attr)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from .pose import Pose
 from .rotations import _quat_wxyz_to_matrix
 
@@ -42,12 +42,12 @@ def pose_from_habitat(R, t):
 
     R: (..., 3, 3) rotations, t: (..., 3) metres. Returns arrays of the same shapes.
     """
-    return _flip_pose(_checks.rotations(R, "R"), _checks.as_float(t, "t", trailing=(3,)))
+    return _flip_pose(validate.rotations(R, "R"), validate.as_float(t, "t", trailing=(3,)))
 
 
 def pose_to_habitat(R, t):
     """Habitat-axes pose (F R F, F t) from an OpenCV-axes pose; the inverse of ``pose_from_habitat``."""
-    return _flip_pose(_checks.rotations(R, "R"), _checks.as_float(t, "t", trailing=(3,)))
+    return _flip_pose(validate.rotations(R, "R"), validate.as_float(t, "t", trailing=(3,)))
 
 
 def pose_from_official(position, rotation_wxyz, *, normalize: bool = False) -> Pose:
@@ -57,9 +57,9 @@ def pose_from_official(position, rotation_wxyz, *, normalize: bool = False) -> P
     rotation_wxyz: (..., 4) unit quaternion (w, x, y, z), either sign (``normalize`` accepts any
     non-zero quaternion, e.g. a k-means centre).
     """
-    t_h = _checks.as_float(position, "position", trailing=(3,))
+    t_h = validate.as_float(position, "position", trailing=(3,))
     R_h = _quat_wxyz_to_matrix(rotation_wxyz, normalize, "rotation_wxyz")
-    _checks.lead_shape(position=(t_h, 1), rotation_wxyz=(R_h, 2))
+    validate.lead_shape(position=(t_h, 1), rotation_wxyz=(R_h, 2))
     R, t = _flip_pose(R_h, t_h)
     return Pose(R, t)
 
@@ -78,7 +78,7 @@ def planes_from_nd(p, name: str = "p", *, min_offset: float = 1e-9):
     Returns (normals (..., M, 3), offsets (..., M)) with offsets = |p| > 0. A vector shorter than
     ``min_offset`` metres has no direction and is rejected.
     """
-    p = _checks.as_float(p, name, trailing=(3,))
+    p = validate.as_float(p, name, trailing=(3,))
     d = np.linalg.norm(p, axis=-1)
     if np.any(d < min_offset):
         idx = tuple(int(i) for i in np.argwhere(d < min_offset)[0])
@@ -88,8 +88,8 @@ def planes_from_nd(p, name: str = "p", *, min_offset: float = 1e-9):
 
 def planes_to_nd(normals, offsets) -> np.ndarray:
     """Offset-scaled normals n * d (..., M, 3); a negative offset gives the same plane's vector."""
-    n = _checks.unit_vectors(normals, "normals")
-    d = _checks.as_float(offsets, "offsets")
+    n = validate.unit_vectors(normals, "normals")
+    d = validate.as_float(offsets, "offsets")
     if d.shape != n.shape[:-1]:
         raise ValueError(f"offsets: expected shape {n.shape[:-1]}, got {d.shape}")
     return n * d[..., None]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from . import _kernels as kern
 
 __all__ = ["plane_costs"]
@@ -32,11 +32,11 @@ def plane_costs(R, t, n1, d1, n2, d2, valid=None, *, offset_eps: float = 0.0):
     Returns (cost_r, cost_t), each (..., K, M); padding columns are 0 (the official mask M[k, j]).
     For a single pose pass ``R[..., None, :, :]`` and ``t[..., None, :]``.
     """
-    R, t = _checks.hypotheses(R, t)
-    planes, v = _checks.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
+    R, t = validate.hypotheses(R, t)
+    planes, v = validate.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
     n1, d1, n2, d2 = planes["n1"], planes["d1"], planes["n2"], planes["d2"]
-    _checks.lead_shape(R=(R, 3), t=(t, 2), n1=(n1, 2))
-    eps = _checks.finite_scalar(offset_eps, "offset_eps", nonneg=True)
+    validate.lead_shape(R=(R, 3), t=(t, 2), n1=(n1, 2))
+    eps = validate.finite_scalar(offset_eps, "offset_eps", nonneg=True)
     K, M = R.shape[-3], v.shape[-1]
     lead = np.broadcast_shapes(R.shape[:-3], t.shape[:-2], v.shape[:-1])
     cost_r, cost_t = kern.costs(

@@ -14,20 +14,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from . import _kernels as kern
 
 __all__ = ["fuse_avg", "fuse_soft", "fuse_min_cost", "fuse_max_score"]
 
 
 def _check_hypotheses(R, t, valid):
-    R, t = _checks.hypotheses(R, t)
+    R, t = validate.hypotheses(R, t)
     if R.shape[:-2] != t.shape[:-1]:
         raise ValueError(f"R, t: expected (..., K, 3, 3) and (..., K, 3) with equal (..., K), got {R.shape} and {t.shape}")
     if R.shape[-3] == 0:
         raise ValueError("R: empty hypothesis set (K = 0)")
     shape = t.shape[:-1]
-    v = np.ones(shape, bool) if valid is None else _checks.mask(valid, "valid", shape)
+    v = np.ones(shape, bool) if valid is None else validate.mask(valid, "valid", shape)
     if not np.all(v.any(axis=-1)):
         raise ValueError("valid: every problem needs at least one valid hypothesis")
     return R, t, v
@@ -71,8 +71,8 @@ def fuse_soft(R, t, score_r, score_t, valid=None):
     (a softmax output passes through unchanged). Returns (R (..., 3, 3), t (..., 3)).
     """
     R, t, v = _check_hypotheses(R, t, valid)
-    w_r = _normalised(_checks.weights(score_r, "score_r", v.shape), v, "score_r")
-    w_t = _normalised(_checks.weights(score_t, "score_t", v.shape), v, "score_t")
+    w_r = _normalised(validate.weights(score_r, "score_r", v.shape), v, "score_r")
+    w_t = _normalised(validate.weights(score_t, "score_t", v.shape), v, "score_t")
     return _fuse_weighted(R, t, w_r, w_t)
 
 
@@ -91,7 +91,7 @@ def fuse_min_cost(R, t, cost_r, cost_t, valid=None, *, return_index: bool = Fals
     R, t, v = _check_hypotheses(R, t, valid)
     totals = []
     for name, c in (("cost_r", cost_r), ("cost_t", cost_t)):
-        c = _checks.as_float(c, name)
+        c = validate.as_float(c, name)
         if c.shape[:-1] == v.shape:
             c = c.sum(axis=-1)
         if c.shape != v.shape:
@@ -108,8 +108,8 @@ def fuse_max_score(R, t, score_r, score_t, valid=None, *, return_index: bool = F
     Returns (R, t), plus (rot_index, trans_index) when ``return_index``.
     """
     R, t, v = _check_hypotheses(R, t, valid)
-    s_r = _checks.as_float(score_r, "score_r")
-    s_t = _checks.as_float(score_t, "score_t")
+    s_r = validate.as_float(score_r, "score_r")
+    s_t = validate.as_float(score_t, "score_t")
     for name, s in (("score_r", s_r), ("score_t", s_t)):
         if s.shape != v.shape:
             raise ValueError(f"{name}: expected shape {v.shape}, got {s.shape}")

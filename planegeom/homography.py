@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _checks
+from . import validate
 
 __all__ = ["plane_homography", "HomographyDecomposition", "decompose_homography", "solution_visibility",
            "select_solution", "pose_from_homography", "SCALES"]
@@ -27,7 +27,7 @@ __all__ = ["plane_homography", "HomographyDecomposition", "decompose_homography"
 SCALES = ("initial", "offset")
 
 
-_intrinsics = _checks.intrinsics
+_intrinsics = validate.intrinsics
 
 
 def plane_homography(R, t, n1, d1, K1, K2=None) -> np.ndarray:
@@ -38,13 +38,13 @@ def plane_homography(R, t, n1, d1, K1, K2=None) -> np.ndarray:
     broadcast; returns (..., 3, 3), exact (not rescaled), so ``H @ [x, y, 1]`` has third component
     z2 / z1 > 0 (the ratio of the point's depths) for points on the plane.
     """
-    R = _checks.rotations(R, "R")
-    t = _checks.as_float(t, "t", trailing=(3,))
-    n1 = _checks.unit_vectors(n1, "n1")
-    d1 = _checks.positive(d1, "d1")
+    R = validate.rotations(R, "R")
+    t = validate.as_float(t, "t", trailing=(3,))
+    n1 = validate.unit_vectors(n1, "n1")
+    d1 = validate.positive(d1, "d1")
     K1 = _intrinsics(K1, "K1")
     K2 = K1 if K2 is None else _intrinsics(K2, "K2")
-    _checks.lead_shape(R=(R, 2), t=(t, 1), n1=(n1, 1), d1=(d1, 0))
+    validate.lead_shape(R=(R, 2), t=(t, 1), n1=(n1, 1), d1=(d1, 0))
     G = R + t[..., :, None] * n1[..., None, :] / d1[..., None, None]
     return K2 @ G @ np.linalg.inv(K1)
 
@@ -71,7 +71,7 @@ def decompose_homography(H, K1, K2=None) -> HomographyDecomposition:
     convention is this module's: ``K2^-1 H K1 ~ R + (t / d1) n1^T``. A homography of a pure rotation
     has a single solution with t / d1 = 0, whose normal is undefined and returned as (0, 0, 1).
     """
-    H = _checks.as_float(H, "H", trailing=(3, 3))
+    H = validate.as_float(H, "H", trailing=(3, 3))
     if H.ndim != 2:
         raise ValueError(f"H: expected one homography (3, 3), got {H.shape}")
     K1 = _intrinsics(K1, "K1")
@@ -98,7 +98,7 @@ def solution_visibility(decomposition: HomographyDecomposition, points1, K1) -> 
     d1 / (n . r) with d1 > 0), and lands in front of camera 2 when the third component of
     ``(R + (t / d1) n^T) r`` is positive (the depth ratio z2 / z1).
     """
-    p = _checks.as_float(points1, "points1", trailing=(2,))
+    p = validate.as_float(points1, "points1", trailing=(2,))
     if p.ndim != 2 or len(p) == 0:
         raise ValueError(f"points1: expected a non-empty array (N, 2), got {p.shape}")
     rays = np.c_[p, np.ones(len(p))] @ np.linalg.inv(_intrinsics(K1, "K1")).T
@@ -114,13 +114,13 @@ def select_solution(decomposition: HomographyDecomposition, points1, K1, n1, n2=
     view-2 normal n2 (3,) is given, ``|R n - n2|``."""
     if len(decomposition) == 0:
         raise ValueError("decomposition: no solution to select from")
-    n1 = _checks.unit_vectors(n1, "n1")
+    n1 = validate.unit_vectors(n1, "n1")
     if n1.shape != (3,):
         raise ValueError(f"n1: expected one normal (3,), got {n1.shape}")
     vis = solution_visibility(decomposition, points1, K1)
     dist = np.linalg.norm(decomposition.normals - n1, axis=1)
     if n2 is not None:
-        n2 = _checks.unit_vectors(n2, "n2")
+        n2 = validate.unit_vectors(n2, "n2")
         if n2.shape != (3,):
             raise ValueError(f"n2: expected one normal (3,), got {n2.shape}")
         dist = dist + np.linalg.norm(np.einsum("sij,sj->si", decomposition.R, decomposition.normals) - n2, axis=1)
@@ -139,11 +139,11 @@ def pose_from_homography(H, points1, K, n1, d1, t0, n2=None, scale: str = "initi
     scale "initial": t has the length of t0 (the paper's protocol; t = t0 when H carries no
     translation direction, |t / d1| < 1e-12); "offset": t = d1 (t / d1).
     """
-    _checks.option(scale, "scale", SCALES)
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
+    validate.option(scale, "scale", SCALES)
+    t0 = validate.as_float(t0, "t0", trailing=(3,))
     if t0.shape != (3,):
         raise ValueError(f"t0: expected one translation (3,), got {t0.shape}")
-    d1 = _checks.finite_scalar(d1, "d1", positive_only=True)
+    d1 = validate.finite_scalar(d1, "d1", positive_only=True)
     dec = decompose_homography(H, K)
     k = select_solution(dec, points1, K, n1, n2)
     R, u = dec.R[k], dec.t_over_d[k]

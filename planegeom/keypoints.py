@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from .problem import PairProblem
 
 __all__ = ["SiftOptions", "SiftFeatures", "FeatureCache", "sift_features", "ratio_matches", "points_in_mask",
@@ -29,7 +29,7 @@ __all__ = ["SiftOptions", "SiftFeatures", "FeatureCache", "sift_features", "rati
 
 
 def _positive_int(value, name: str, *, allow_zero: bool = False) -> int:
-    return _checks.integer(value, name, minimum=0 if allow_zero else 1)
+    return validate.integer(value, name, minimum=0 if allow_zero else 1)
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,8 @@ class SiftOptions:
     def __post_init__(self):
         _positive_int(self.max_features, "max_features", allow_zero=True)
         for name in ("contrast_threshold", "edge_threshold", "sigma"):
-            _checks.finite_scalar(getattr(self, name), name, positive_only=True)
-        s = _checks.finite_scalar(self.image_scale, "image_scale", positive_only=True)
+            validate.finite_scalar(getattr(self, name), name, positive_only=True)
+        s = validate.finite_scalar(self.image_scale, "image_scale", positive_only=True)
         if s > 1:
             raise ValueError(f"image_scale: expected a factor in (0, 1], got {s}")
 
@@ -152,7 +152,7 @@ def ratio_matches(descriptors1: np.ndarray, descriptors2: np.ndarray, ratio: flo
     """
     import cv2
 
-    ratio = _checks.finite_scalar(ratio, "ratio", positive_only=True)
+    ratio = validate.finite_scalar(ratio, "ratio", positive_only=True)
     if len(descriptors1) == 0 or len(descriptors2) < 2:
         return np.zeros((0, 2), np.int64)
     knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(np.ascontiguousarray(descriptors1, np.float32),
@@ -201,11 +201,11 @@ def check_matching_options(options, *, min_inliers: int, model: str) -> None:
     ``ransac_max_iters`` >= 1 and ``min_inliers`` >= the least number of matches ``model`` needs."""
     if not isinstance(options.sift, SiftOptions):
         raise ValueError(f"sift: expected SiftOptions, got {type(options.sift).__name__}")
-    r = _checks.finite_scalar(options.ratio, "ratio", positive_only=True)
+    r = validate.finite_scalar(options.ratio, "ratio", positive_only=True)
     if r > 1:
         raise ValueError(f"ratio: expected a value in (0, 1], got {r}")
-    _checks.finite_scalar(options.ransac_threshold_px, "ransac_threshold_px", positive_only=True)
-    c = _checks.finite_scalar(options.ransac_confidence, "ransac_confidence", positive_only=True)
+    validate.finite_scalar(options.ransac_threshold_px, "ransac_threshold_px", positive_only=True)
+    c = validate.finite_scalar(options.ransac_confidence, "ransac_confidence", positive_only=True)
     if c >= 1:
         raise ValueError(f"ransac_confidence: expected a value in (0, 1), got {c}")
     _positive_int(options.ransac_max_iters, "ransac_max_iters")

@@ -10,17 +10,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from . import _kernels as kern
 
 __all__ = ["geometric_distances", "geometric_affinity", "sinkhorn", "mutual_matches", "assignment_pairs"]
 
 
 def _check_view(n, d, tag: str):
-    n = _checks.unit_vectors(n, f"n{tag}")
+    n = validate.unit_vectors(n, f"n{tag}")
     if n.ndim < 2:
         raise ValueError(f"n{tag}: expected shape (..., K{tag}, 3), got {n.shape}")
-    d = _checks.positive(d, f"d{tag}")
+    d = validate.positive(d, f"d{tag}")
     if d.shape[-1:] != n.shape[-2:-1] or d.ndim != n.ndim - 1:
         raise ValueError(f"d{tag}: expected shape (..., {n.shape[-2]}) to match n{tag} {n.shape}, got {d.shape}")
     return n, d
@@ -43,11 +43,11 @@ def geometric_distances(n1, d1, n2, d2, R, t, *, max_offset: float = 5.0, offset
     """
     n1, d1 = _check_view(n1, d1, "1")
     n2, d2 = _check_view(n2, d2, "2")
-    R = _checks.rotations(R, "R")
-    t = _checks.as_float(t, "t", trailing=(3,))
-    _checks.lead_shape(n1=(n1, 2), n2=(n2, 2), R=(R, 2), t=(t, 1))
-    max_offset = _checks.finite_scalar(max_offset, "max_offset", positive_only=True)
-    eps = _checks.finite_scalar(offset_eps, "offset_eps", nonneg=True)
+    R = validate.rotations(R, "R")
+    t = validate.as_float(t, "t", trailing=(3,))
+    validate.lead_shape(n1=(n1, 2), n2=(n2, 2), R=(R, 2), t=(t, 1))
+    max_offset = validate.finite_scalar(max_offset, "max_offset", positive_only=True)
+    eps = validate.finite_scalar(offset_eps, "offset_eps", nonneg=True)
     n1w = n1 @ np.swapaxes(R, -1, -2)
     s = kern.official_warp_scale(d1 + np.einsum("...ki,...i->...k", n1w, t), d1, eps)
     cos = n1w @ np.swapaxes(n2, -1, -2)
@@ -68,8 +68,8 @@ def geometric_affinity(n1, d1, n2, d2, R, t, *, normal_weight: float = 1.0 / 8.0
     Arguments as in ``geometric_distances``. The defaults are the official ones: the angle in degrees
     divided by 8 (lambda_1 = 0.125) and the offset in metres divided by 4 (lambda_2 = 0.25).
     """
-    lam_n = _checks.finite_scalar(normal_weight, "normal_weight", nonneg=True)
-    lam_d = _checks.finite_scalar(offset_weight, "offset_weight", nonneg=True)
+    lam_n = validate.finite_scalar(normal_weight, "normal_weight", nonneg=True)
+    lam_d = validate.finite_scalar(offset_weight, "offset_weight", nonneg=True)
     angle, offset = geometric_distances(n1, d1, n2, d2, R, t, max_offset=max_offset, offset_eps=offset_eps)
     return -lam_n * angle - lam_d * offset
 
@@ -117,16 +117,16 @@ def sinkhorn(scores, dustbin, iters: int = 200, *, row_valid=None, col_valid=Non
     soft assignment whose real rows and columns sum to 1. A set with no valid plane on either side
     gives -inf everywhere.
     """
-    S = _checks.as_float(scores, "scores", min_ndim=2)
+    S = validate.as_float(scores, "scores", min_ndim=2)
     lead, (K1, K2) = S.shape[:-2], S.shape[-2:]
-    alpha = _checks.as_float(dustbin, "dustbin")
+    alpha = validate.as_float(dustbin, "dustbin")
     try:
         alpha = np.broadcast_to(alpha, lead)
     except ValueError:
         raise ValueError(f"dustbin: shape {alpha.shape} does not broadcast to the batch shape {lead}") from None
-    _checks.integer(iters, "iters", minimum=1)
-    rv = np.ones(lead + (K1,), bool) if row_valid is None else _checks.mask(row_valid, "row_valid", lead + (K1,))
-    cv = np.ones(lead + (K2,), bool) if col_valid is None else _checks.mask(col_valid, "col_valid", lead + (K2,))
+    validate.integer(iters, "iters", minimum=1)
+    rv = np.ones(lead + (K1,), bool) if row_valid is None else validate.mask(row_valid, "row_valid", lead + (K1,))
+    cv = np.ones(lead + (K2,), bool) if col_valid is None else validate.mask(col_valid, "col_valid", lead + (K2,))
 
     Z = np.empty(lead + (K1 + 1, K2 + 1))
     Z[..., :K1, :K2] = S
@@ -235,7 +235,7 @@ def mutual_matches(log_assignment, threshold: float = 0.2) -> np.ndarray:
     L = L.astype(np.float64, copy=False)
     if np.any(np.isnan(L)) or np.any(L == np.inf):
         raise ValueError("log_assignment: contains NaN or +inf")
-    thr = _checks.finite_scalar(threshold, "threshold", nonneg=True)
+    thr = validate.finite_scalar(threshold, "threshold", nonneg=True)
     P = L[..., :-1, :-1]
     K1, K2 = P.shape[-2:]
     if K1 == 0 or K2 == 0:

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import _checks
+from . import validate
 
 __all__ = [
     "rotation_error_deg",
@@ -33,9 +33,9 @@ ROT_THRESHOLDS_DEG = (30.0, 15.0, 10.0)
 
 def rotation_error_deg(R_pred, R_gt) -> np.ndarray:
     """Geodesic angle between rotations R_pred and R_gt (..., 3, 3), in degrees, in [0, 180]."""
-    R_pred = _checks.rotations(R_pred, "R_pred")
-    R_gt = _checks.rotations(R_gt, "R_gt")
-    shape = _checks.lead_shape(R_pred=(R_pred, 2), R_gt=(R_gt, 2))
+    R_pred = validate.rotations(R_pred, "R_pred")
+    R_gt = validate.rotations(R_gt, "R_gt")
+    shape = validate.lead_shape(R_pred=(R_pred, 2), R_gt=(R_gt, 2))
     rel = np.swapaxes(np.broadcast_to(R_gt, shape + (3, 3)), -1, -2) @ np.broadcast_to(R_pred, shape + (3, 3))
     flat = rel.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
@@ -49,21 +49,21 @@ def quaternion_error_deg(q_pred, q_gt) -> np.ndarray:
 
     q_pred, q_gt: (..., 4) unit quaternions (w, x, y, z); either sign.
     """
-    q_pred = _checks.as_float(q_pred, "q_pred", trailing=(4,))
-    q_gt = _checks.as_float(q_gt, "q_gt", trailing=(4,))
+    q_pred = validate.as_float(q_pred, "q_pred", trailing=(4,))
+    q_gt = validate.as_float(q_gt, "q_gt", trailing=(4,))
     for name, q in (("q_pred", q_pred), ("q_gt", q_gt)):
-        if np.any(np.abs(np.linalg.norm(q, axis=-1) - 1.0) > _checks.QUAT_TOL):
+        if np.any(np.abs(np.linalg.norm(q, axis=-1) - 1.0) > validate.QUAT_TOL):
             raise ValueError(f"{name}: expected unit quaternions (w, x, y, z)")
-    _checks.lead_shape(q_pred=(q_pred, 1), q_gt=(q_gt, 1))
+    validate.lead_shape(q_pred=(q_pred, 1), q_gt=(q_gt, 1))
     dot = np.abs(np.sum(q_pred * q_gt, axis=-1))
     return np.degrees(2.0 * np.arccos(np.clip(dot, -1.0, 1.0)))
 
 
 def translation_error_m(t_pred, t_gt) -> np.ndarray:
     """Euclidean distance between translations t_pred and t_gt (..., 3), in metres."""
-    t_pred = _checks.as_float(t_pred, "t_pred", trailing=(3,))
-    t_gt = _checks.as_float(t_gt, "t_gt", trailing=(3,))
-    _checks.lead_shape(t_pred=(t_pred, 1), t_gt=(t_gt, 1))
+    t_pred = validate.as_float(t_pred, "t_pred", trailing=(3,))
+    t_gt = validate.as_float(t_gt, "t_gt", trailing=(3,))
+    validate.lead_shape(t_pred=(t_pred, 1), t_gt=(t_gt, 1))
     return np.linalg.norm(t_pred - t_gt, axis=-1)
 
 
@@ -112,8 +112,8 @@ def pose_summary(rot_err_deg, trans_err_m) -> PoseSummary:
 
     Shares count errors at or under each threshold (the paper's "<=" columns).
     """
-    r = _checks.as_float(rot_err_deg, "rot_err_deg").reshape(-1)
-    t = _checks.as_float(trans_err_m, "trans_err_m").reshape(-1)
+    r = validate.as_float(rot_err_deg, "rot_err_deg").reshape(-1)
+    t = validate.as_float(trans_err_m, "trans_err_m").reshape(-1)
     if r.size == 0:
         raise ValueError("rot_err_deg: empty set of errors")
     if r.size != t.size:

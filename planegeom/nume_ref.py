@@ -40,7 +40,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from . import _checks
+from . import validate
 from .planes import DEFAULT_RANK_TOL, _observed
 
 __all__ = ["NumeRefOptions", "NumeRefResult", "nume_ref", "residuals_and_jacobian", "grouped_huber",
@@ -68,12 +68,12 @@ class NumeRefOptions:
     gtol: float = 1e-8
 
     def __post_init__(self):
-        _checks.finite_scalar(self.huber_delta_m, "huber_delta_m", positive_only=True)
-        _checks.finite_scalar(self.rot_prior_weight, "rot_prior_weight", nonneg=True)
-        _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
-        _checks.integer(self.max_nfev, "max_nfev", minimum=1)
+        validate.finite_scalar(self.huber_delta_m, "huber_delta_m", positive_only=True)
+        validate.finite_scalar(self.rot_prior_weight, "rot_prior_weight", nonneg=True)
+        validate.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
+        validate.integer(self.max_nfev, "max_nfev", minimum=1)
         for name in ("ftol", "xtol", "gtol"):
-            _checks.finite_scalar(getattr(self, name), name, positive_only=True)
+            validate.finite_scalar(getattr(self, name), name, positive_only=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,11 +166,11 @@ def grouped_huber(z: np.ndarray, group: int = 3) -> np.ndarray:
 
 def _one_problem(R0, t0, n1, d1, n2, d2):
     """Validated inputs of one problem: R0 (3, 3), t0 (3,), n1, n2 (M, 3), d1, d2 (M,)."""
-    R0 = _checks.rotations(R0, "R0")
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
+    R0 = validate.rotations(R0, "R0")
+    t0 = validate.as_float(t0, "t0", trailing=(3,))
     if R0.shape != (3, 3) or t0.shape != (3,):
         raise ValueError(f"R0, t0: expected one pose, (3, 3) and (3,), got {R0.shape} and {t0.shape}")
-    planes, _ = _checks.correspondences(None, n1=n1, d1=d1, n2=n2, d2=d2)
+    planes, _ = validate.correspondences(None, n1=n1, d1=d1, n2=n2, d2=d2)
     n1, d1, n2, d2 = (planes[k] for k in ("n1", "d1", "n2", "d2"))
     if n1.ndim != 2:
         raise ValueError(f"n1: expected one problem's normals (M, 3), got {n1.shape}")
@@ -248,8 +248,8 @@ class NumeRef1Options(NumeRefOptions):
 
     def __post_init__(self):
         super().__post_init__()
-        _checks.finite_scalar(self.pixel_huber_px, "pixel_huber_px", positive_only=True)
-        _checks.finite_scalar(self.pixel_weight, "pixel_weight", nonneg=True)
+        validate.finite_scalar(self.pixel_huber_px, "pixel_huber_px", positive_only=True)
+        validate.finite_scalar(self.pixel_weight, "pixel_weight", nonneg=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -332,11 +332,11 @@ class GroupHuberLoss:
 
 
 def _keypoint_inputs(K, points1, points2, plane_index, M):
-    K = _checks.as_float(K, "K", trailing=(3, 3))
+    K = validate.as_float(K, "K", trailing=(3, 3))
     if K.ndim != 2 or K[0, 0] <= 0 or K[1, 1] <= 0 or np.any(K[2] != np.array([0.0, 0.0, 1.0])):
         raise ValueError(f"K: expected intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
-    p1 = _checks.as_float(points1, "points1", trailing=(2,))
-    p2 = _checks.as_float(points2, "points2", trailing=(2,))
+    p1 = validate.as_float(points1, "points1", trailing=(2,))
+    p2 = validate.as_float(points2, "points2", trailing=(2,))
     if p1.ndim != 2 or p2.shape != p1.shape:
         raise ValueError(f"points1, points2: expected two arrays (N, 2) of the same shape, got {p1.shape} and {p2.shape}")
     idx = np.asarray(plane_index)

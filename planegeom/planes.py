@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from . import _kernels as kern
 
 __all__ = ["PlaneSet", "warp_planes", "canonical_planes", "normal_rank", "DEFAULT_RANK_TOL"]
@@ -39,10 +39,10 @@ class PlaneSet:
     embeddings: np.ndarray | None = None
 
     def __post_init__(self):
-        n = _checks.unit_vectors(self.normals, "normals")
+        n = validate.unit_vectors(self.normals, "normals")
         if n.ndim < 2:
             raise ValueError(f"normals: expected shape (..., M, 3), got {n.shape}")
-        d = _checks.positive(self.offsets, "offsets")
+        d = validate.positive(self.offsets, "offsets")
         if d.shape != n.shape[:-1]:
             raise ValueError(f"offsets: expected shape {n.shape[:-1]} to match normals, got {d.shape}")
         object.__setattr__(self, "normals", _frozen(n))
@@ -53,17 +53,17 @@ class PlaneSet:
                 raise ValueError(f"masks: expected bool (..., M, H, W) with (..., M) = {n.shape[:-1]}, got {m.dtype} {m.shape}")
             object.__setattr__(self, "masks", _frozen(m))
         if self.embeddings is not None:
-            e = _checks.as_float(self.embeddings, "embeddings", min_ndim=2)
+            e = validate.as_float(self.embeddings, "embeddings", min_ndim=2)
             if e.shape[:-1] != n.shape[:-1]:
                 raise ValueError(f"embeddings: expected shape {n.shape[:-1]} + (D,), got {e.shape}")
             object.__setattr__(self, "embeddings", _frozen(e))
 
     @classmethod
-    def _trusted(cls, normals: np.ndarray, offsets: np.ndarray, masks: np.ndarray | None = None,
+    def trusted(cls, normals: np.ndarray, offsets: np.ndarray, masks: np.ndarray | None = None,
                  embeddings: np.ndarray | None = None) -> "PlaneSet":
         """A PlaneSet of float64 arrays the library computed and owns (unit normals, positive offsets,
         matching shapes), made read-only in place: no checks, no copies (the synthetic pair loop)."""
-        return _checks.unchecked(cls, normals=normals, offsets=offsets, masks=masks, embeddings=embeddings)
+        return validate.unchecked(cls, normals=normals, offsets=offsets, masks=masks, embeddings=embeddings)
 
     def __len__(self) -> int:
         """Number of planes M."""
@@ -108,15 +108,15 @@ def warp_planes(normals, offsets, R, t):
     t: (..., 3) the pose ``cam2_from_cam1``. Leading shapes broadcast. Returns (normals, offsets),
     shapes (..., M, 3) and (..., M).
     """
-    n = _checks.unit_vectors(normals, "normals")
+    n = validate.unit_vectors(normals, "normals")
     if n.ndim < 2:
         raise ValueError(f"normals: expected shape (..., M, 3), got {n.shape}")
-    d = _checks.as_float(offsets, "offsets")
+    d = validate.as_float(offsets, "offsets")
     if d.ndim < 1 or d.shape[-1] != n.shape[-2]:
         raise ValueError(f"offsets: expected shape (..., {n.shape[-2]}) to match normals {n.shape}, got {d.shape}")
-    R = _checks.rotations(R, "R")
-    t = _checks.as_float(t, "t", trailing=(3,))
-    lead = _checks.lead_shape(normals=(n, 2), offsets=(d, 1), R=(R, 2), t=(t, 1))
+    R = validate.rotations(R, "R")
+    t = validate.as_float(t, "t", trailing=(3,))
+    lead = validate.lead_shape(normals=(n, 2), offsets=(d, 1), R=(R, 2), t=(t, 1))
     M = n.shape[-2]
     Rk = kern.mat_in(kern.flat(R, lead, (3, 3)))[:, :, None, :]
     n2 = kern.matvec(Rk, kern.vec_in(kern.flat(n, lead, (M, 3))))
@@ -129,8 +129,8 @@ def canonical_planes(normals, offsets):
 
     normals: (..., M, 3); offsets: (..., M), signed. Returns (normals, offsets) of the same shapes.
     """
-    n = _checks.unit_vectors(normals, "normals")
-    d = _checks.as_float(offsets, "offsets")
+    n = validate.unit_vectors(normals, "normals")
+    d = validate.as_float(offsets, "offsets")
     if d.shape != n.shape[:-1]:
         raise ValueError(f"offsets: expected shape {n.shape[:-1]}, got {d.shape}")
     s = np.where(d < 0, -1.0, 1.0)
@@ -157,11 +157,11 @@ def normal_rank(normals, weights=None, valid=None, tol: float = DEFAULT_RANK_TOL
     ``tol * sigma_max``. Rank 3 fixes the translation from plane offsets, rank 2 leaves one
     direction free, rank 1 two directions (and the rotation about the normal).
     """
-    n = _checks.unit_vectors(normals, "normals")
+    n = validate.unit_vectors(normals, "normals")
     if n.ndim < 2:
         raise ValueError(f"normals: expected shape (..., M, 3), got {n.shape}")
-    w = np.ones(n.shape[:-1]) if weights is None else _checks.weights(weights, "weights", n.shape[:-1])
+    w = np.ones(n.shape[:-1]) if weights is None else validate.weights(weights, "weights", n.shape[:-1])
     if valid is not None:
-        w = np.where(_checks.mask(valid, "valid", n.shape[:-1]), w, 0.0)
-    tol = _checks.finite_scalar(tol, "tol", positive_only=True)
+        w = np.where(validate.mask(valid, "valid", n.shape[:-1]), w, 0.0)
+    tol = validate.finite_scalar(tol, "tol", positive_only=True)
     return _normal_rank(n, w, tol)[0]

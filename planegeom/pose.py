@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from .rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
 __all__ = ["Pose"]
@@ -29,8 +29,8 @@ class Pose:
     t: np.ndarray
 
     def __post_init__(self):
-        R = _checks.rotations(self.R, "R").copy()
-        t = _checks.as_float(self.t, "t", trailing=(3,)).copy()
+        R = validate.rotations(self.R, "R").copy()
+        t = validate.as_float(self.t, "t", trailing=(3,)).copy()
         if R.shape[:-2] != t.shape[:-1]:
             raise ValueError(f"R and t: batch shapes differ, {R.shape[:-2]} vs {t.shape[:-1]}")
         R.flags.writeable = False
@@ -40,7 +40,7 @@ class Pose:
 
     # construction -----------------------------------------------------------------------------
     @classmethod
-    def _unchecked(cls, R: np.ndarray, t: np.ndarray) -> "Pose":
+    def trusted(cls, R: np.ndarray, t: np.ndarray) -> "Pose":
         """A Pose from float64 arrays the caller guarantees valid (outputs of the core's own solvers)."""
         self = object.__new__(cls)
         R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
@@ -63,7 +63,7 @@ class Pose:
     @classmethod
     def from_matrix(cls, T) -> "Pose":
         """Pose from homogeneous matrices T (..., 4, 4) whose last row is (0, 0, 0, 1)."""
-        T = _checks.as_float(T, "T", trailing=(4, 4))
+        T = validate.as_float(T, "T", trailing=(4, 4))
         if np.any(np.abs(T[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])) > 1e-9):
             raise ValueError("T: last row must be (0, 0, 0, 1)")
         return cls(T[..., :3, :3], T[..., :3, 3])
@@ -84,7 +84,7 @@ class Pose:
             raise IndexError("an unbatched Pose cannot be indexed")
         index = index if isinstance(index, tuple) else (index,)
         # Entries of a validated batch are valid: no second check (it is on hot paths).
-        return Pose._unchecked(self.R[index + (slice(None), slice(None))], self.t[index + (slice(None),)])
+        return Pose.trusted(self.R[index + (slice(None), slice(None))], self.t[index + (slice(None),)])
 
     def __repr__(self) -> str:
         if not self.shape:
@@ -108,7 +108,7 @@ class Pose:
         """``a_from_b`` for ``b_from_a``: R^T and -R^T t."""
         Rt = np.swapaxes(self.R, -1, -2)
         # The transpose of a validated rotation is one; no second check (it is on hot paths).
-        return Pose._unchecked(Rt, -np.einsum("...ij,...j->...i", Rt, self.t))
+        return Pose.trusted(Rt, -np.einsum("...ij,...j->...i", Rt, self.t))
 
     def compose(self, other: "Pose") -> "Pose":
         """``c_from_a = c_from_b.compose(b_from_a)``: apply ``other`` first, then ``self``."""
@@ -116,12 +116,12 @@ class Pose:
             raise ValueError(f"other: expected a Pose, got {type(other).__name__}")
         # Products of validated rotations are rotations to rounding; only the batch shapes need checking.
         R = self.R @ other.R
-        return Pose._unchecked(R, np.broadcast_to(np.einsum("...ij,...j->...i", self.R, other.t) + self.t, R.shape[:-1]))
+        return Pose.trusted(R, np.broadcast_to(np.einsum("...ij,...j->...i", self.R, other.t) + self.t, R.shape[:-1]))
 
     def apply(self, points) -> np.ndarray:
         """Transform points (..., N, 3) -> (..., N, 3); the pose's batch shape broadcasts with (...)."""
-        X = _checks.as_float(points, "points", trailing=(3,))
+        X = validate.as_float(points, "points", trailing=(3,))
         if X.ndim < 2:
             raise ValueError(f"points: expected shape (..., N, 3), got {X.shape}")
-        _checks.lead_shape(points=(X, 2), pose=(self.t, 1))
+        validate.lead_shape(points=(X, 2), pose=(self.t, 1))
         return X @ np.swapaxes(self.R, -1, -2) + self.t[..., None, :]

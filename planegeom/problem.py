@@ -10,20 +10,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _checks
+from . import validate
+from .camera import MP3D_K
 from .planes import PlaneSet
 from .pose import Pose
 from .templates import TEMPLATE_SETS
 
-__all__ = ["PairProblem", "RefineResult", "MP3D_K", "MP3D_UP_AXIS", "pad_problems"]
-
-#: Matterport3D-like intrinsics: 640 x 480, f = 517.97, principal point (320, 240).
-MP3D_K = np.array([[517.97, 0.0, 320.0], [0.0, 517.97, 240.0], [0.0, 0.0, 1.0]])
-
-#: World up in the OpenCV frame of an MP3D camera (pitch -11°, no roll): every MP3D relative rotation
-#: is a yaw about this axis (research/baselines.md, "MP3D camera geometry").
-MP3D_UP_AXIS = (0.0, -float(np.cos(np.radians(11.0))), -float(np.sin(np.radians(11.0))))
-
+__all__ = ["PairProblem", "RefineResult", "pad_problems"]
 
 @dataclass(frozen=True, eq=False)
 class PairProblem:
@@ -69,7 +62,7 @@ class PairProblem:
         m = np.array(m, dtype=np.int64)
         m.flags.writeable = False
         object.__setattr__(self, "matches", m)
-        K = _checks.intrinsics(self.K, "K")
+        K = validate.intrinsics(self.K, "K")
         object.__setattr__(self, "K", K)
         for name in ("image1", "image2"):
             img = getattr(self, name)
@@ -78,7 +71,7 @@ class PairProblem:
                 if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
                     raise ValueError(f"{name}: expected a uint8 image (H, W) or (H, W, 3), got {img.dtype} {img.shape}")
         if self.match_scores is not None:
-            s = _checks.as_float(self.match_scores, "match_scores")
+            s = validate.as_float(self.match_scores, "match_scores")
             if s.shape != (m.shape[0],) or np.any((s < 0) | (s > 1)):
                 raise ValueError(f"match_scores: expected {m.shape[0]} values in [0, 1], got shape {s.shape}")
             object.__setattr__(self, "match_scores", s)
@@ -89,12 +82,23 @@ class PairProblem:
                 raise ValueError("template_probs: expected a tuple (rotation_probs, translation_probs)")
             probs = []
             for p, part in zip(self.template_probs, ("rotation", "translation")):
-                p = _checks.as_float(p, "template_probs")
+                p = validate.as_float(p, "template_probs")
                 if p.shape != (32,) or np.any(p < 0) or abs(p.sum() - 1.0) > 1e-6:
                     raise ValueError(f"template_probs: the {part} probabilities must be 32 non-negative values summing to 1, "
                                      f"got shape {p.shape}, sum {p.sum():.6g}")
                 probs.append(p)
             object.__setattr__(self, "template_probs", tuple(probs))
+
+    @classmethod
+    def trusted(cls, **fields) -> "PairProblem":
+        """A PairProblem from fields the caller computed and guarantees valid (every field given, arrays
+        of the documented dtypes and shapes), made read-only in place: no checks, no copies. For
+        generators of many problems (``planegeom.synth``); anything read from outside goes through the
+        checked constructor."""
+        missing = [f for f in cls.__dataclass_fields__ if f not in fields]
+        if missing:
+            raise ValueError(f"fields: PairProblem.trusted needs every field, missing {missing}")
+        return validate.unchecked(cls, **fields)
 
     @property
     def num_matches(self) -> int:
@@ -118,9 +122,9 @@ def pad_problems(problems):
             raise ValueError(f"problems: item {i} is a {type(p).__name__}, not a PairProblem")
     B = len(problems)
     M = max((p.num_matches for p in problems), default=0)
-    n1 = np.tile(_checks.PLANE_FILL["normal"], (B, M, 1))
+    n1 = np.tile(validate.PLANE_FILL["normal"], (B, M, 1))
     n2 = n1.copy()
-    d1 = np.full((B, M), _checks.PLANE_FILL["offset"])
+    d1 = np.full((B, M), validate.PLANE_FILL["offset"])
     d2 = d1.copy()
     valid = np.zeros((B, M), bool)
     for b, p in enumerate(problems):

@@ -21,7 +21,7 @@ from math import comb
 
 import numpy as np
 
-from . import _checks
+from . import validate
 from . import _kernels as kern
 from .planes import DEFAULT_RANK_TOL
 from .solvers.closed_form import _closed_form
@@ -52,13 +52,13 @@ class RansacOptions:
         if isinstance(self.sample_size, bool) or not isinstance(self.sample_size, (int, np.integer)) \
                 or self.sample_size not in (2, 3):
             raise ValueError(f"sample_size: expected 2 or 3, got {self.sample_size!r}")
-        _checks.finite_scalar(self.angle_threshold_deg, "angle_threshold_deg", positive_only=True)
-        _checks.finite_scalar(self.offset_threshold_m, "offset_threshold_m", positive_only=True)
+        validate.finite_scalar(self.angle_threshold_deg, "angle_threshold_deg", positive_only=True)
+        validate.finite_scalar(self.offset_threshold_m, "offset_threshold_m", positive_only=True)
         for name in ("max_samples", "refit_iterations", "seed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < (1 if name == "max_samples" else 0):
                 raise ValueError(f"{name}: expected a {'positive' if name == 'max_samples' else 'non-negative'} integer, got {value!r}")
-        _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
+        validate.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,11 +150,11 @@ def ransac_planes(R0, t0, n1, d1, n2, d2, valid=None, *, options: RansacOptions 
     """
     if not isinstance(options, RansacOptions):
         raise ValueError(f"options: expected RansacOptions, got {type(options).__name__}")
-    _checks.integer(chunk_size, "chunk_size", minimum=1)
-    planes, v = _checks.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
-    R0 = _checks.rotations(R0, "R0")
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
-    lead = _checks.lead_shape(R0=(R0, 2), t0=(t0, 1), valid=(v, 1))
+    validate.integer(chunk_size, "chunk_size", minimum=1)
+    planes, v = validate.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
+    R0 = validate.rotations(R0, "R0")
+    t0 = validate.as_float(t0, "t0", trailing=(3,))
+    lead = validate.lead_shape(R0=(R0, 2), t0=(t0, 1), valid=(v, 1))
     M = v.shape[-1]
     N = int(np.prod(lead))
     flat = {k: np.broadcast_to(planes[k], lead + (M, 3)).reshape(N, M, 3) for k in ("n1", "n2")}

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import _checks
+from . import validate
 from . import _kernels as kern
 
 __all__ = [
@@ -34,11 +34,11 @@ def quat_wxyz_to_matrix(q, *, normalize: bool = False) -> np.ndarray:
 
 
 def _quat_wxyz_to_matrix(q, normalize: bool, name: str) -> np.ndarray:
-    q = _checks.as_float(q, name, trailing=(4,))
+    q = validate.as_float(q, name, trailing=(4,))
     norms = np.linalg.norm(q, axis=-1)
     if np.any(norms < 1e-12):
         raise ValueError(f"{name}: zero quaternion")
-    if not normalize and np.any(np.abs(norms - 1.0) > _checks.QUAT_TOL):
+    if not normalize and np.any(np.abs(norms - 1.0) > validate.QUAT_TOL):
         worst = norms.flat[np.argmax(np.abs(norms - 1.0))]
         raise ValueError(f"{name}: expected unit quaternions (w, x, y, z), got norm {worst:.6g}; pass normalize=True")
     flat = q.reshape(-1, 4)
@@ -53,7 +53,7 @@ def matrix_to_quat_wxyz(R, *, canonical: bool = True) -> np.ndarray:
 
     canonical: flip the sign so that w >= 0 (the official data's convention for ground truth).
     """
-    return _quat_wxyz_of(_checks.rotations(R, "R"), canonical)
+    return _quat_wxyz_of(validate.rotations(R, "R"), canonical)
 
 
 def _quat_wxyz_of(R: np.ndarray, canonical: bool = True) -> np.ndarray:
@@ -67,7 +67,7 @@ def _quat_wxyz_of(R: np.ndarray, canonical: bool = True) -> np.ndarray:
 
 def rotation_angle_deg(R) -> np.ndarray:
     """Rotation angle (geodesic distance to the identity) of R (..., 3, 3), in degrees, in [0, 180]."""
-    R = _checks.rotations(R, "R")
+    R = validate.rotations(R, "R")
     flat = R.reshape(-1, 3, 3)
     if flat.shape[0] == 0:
         return np.zeros(R.shape[:-2])
@@ -90,9 +90,9 @@ def rotation_between(a, b) -> np.ndarray:
     opposite vectors, where that axis is not determined, a half-turn that maps a onto b is returned
     (it differs from the smallest rotation by at most about 1e-6 rad).
     """
-    a = _checks.unit_vectors(a, "a")
-    b = _checks.unit_vectors(b, "b")
-    _checks.lead_shape(a=(a, 1), b=(b, 1))
+    a = validate.unit_vectors(a, "a")
+    b = validate.unit_vectors(b, "b")
+    validate.lead_shape(a=(a, 1), b=(b, 1))
     return _align(a, b)
 
 
@@ -108,7 +108,7 @@ def project_to_so3(X) -> np.ndarray:
     X: (..., 3, 3) finite matrices. Returns (..., 3, 3). For a matrix of rank < 2 the answer is not
     unique; one nearest rotation is returned.
     """
-    X = _checks.as_float(X, "X", trailing=(3, 3))
+    X = validate.as_float(X, "X", trailing=(3, 3))
     return _project_to_so3(X)
 
 
@@ -126,13 +126,13 @@ def rotation_mean(R, weights=None, valid=None) -> np.ndarray:
     the sign of any quaternion. Reference: Hartley, Trumpf, Dai, Li, "Rotation averaging", IJCV 2013.
     Raises ValueError where no valid row has positive weight.
     """
-    R = _checks.rotations(R, "R")
+    R = validate.rotations(R, "R")
     if R.ndim < 3:
         raise ValueError(f"R: expected shape (..., K, 3, 3), got {R.shape}")
     shape = R.shape[:-2]
-    w = np.ones(shape) if weights is None else _checks.weights(weights, "weights", shape)
+    w = np.ones(shape) if weights is None else validate.weights(weights, "weights", shape)
     if valid is not None:
-        w = np.where(_checks.mask(valid, "valid", shape), w, 0.0)
+        w = np.where(validate.mask(valid, "valid", shape), w, 0.0)
     total = w.sum(axis=-1)
     if np.any(total <= 0):
         raise ValueError("weights: every rotation set needs at least one valid row with positive weight")

@@ -18,8 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from planegeom import PairProblem, PlaneSet, Pose
-from planegeom.problem import MP3D_K
-from planegeom.render import scale_intrinsics
+from planegeom.camera import MP3D_K
+from planegeom.camera import scale_intrinsics
 
 # Box [-2.5, 2.5] x [-2, 2] x [0, 2.8]; normals point into the room, plane = {X : n·X = o}.
 _BOX_NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)

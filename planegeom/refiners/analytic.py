@@ -9,11 +9,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import _checks
-from ..oneplane import OnePlaneOptions, SoftInlierScorer, oneplane_ransac
+from .. import validate
+from ..oneplane_ransac import OnePlaneOptions, SoftInlierScorer, oneplane_ransac
 from ..planes import DEFAULT_RANK_TOL
 from ..pose import Pose
-from ..problem import MP3D_UP_AXIS, RefineResult, pad_problems
+from ..camera import MP3D_UP_AXIS
+from ..problem import RefineResult, pad_problems
 from ..ransac import RansacOptions, ransac_planes
 from ..solvers.closed_form import relpose_closed_form
 from ..solvers.translation import relpose_translation_from_offsets
@@ -48,7 +49,7 @@ class ClosedFormOptions:
     upright_axis: tuple[float, float, float] | None = None
 
     def __post_init__(self):
-        _checks.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
+        validate.finite_scalar(self.rank_tol, "rank_tol", positive_only=True)
         _check_axis(self)
 
 
@@ -80,7 +81,7 @@ class ClosedFormRefiner(Refiner):
         out = []
         for b, p in enumerate(problems):
             status = "no-matches" if p.num_matches == 0 else ("degenerate" if degenerate[b] else "ok")
-            out.append(RefineResult(Pose._unchecked(R[b], t[b]), status=status))
+            out.append(RefineResult(Pose.trusted(R[b], t[b]), status=status))
         return out
 
 
@@ -128,7 +129,7 @@ class _RansacRefiner(Refiner):
         for b, p in enumerate(problems):
             m = p.num_matches
             status = "no-matches" if m == 0 else ("no-samples" if res.num_samples[b] == 0 else "ok")
-            out.append(RefineResult(Pose._unchecked(res.R[b], res.t[b]), inliers=res.inliers[b, :m].copy(), status=status))
+            out.append(RefineResult(Pose.trusted(res.R[b], res.t[b]), inliers=res.inliers[b, :m].copy(), status=status))
         return out
 
 
@@ -210,10 +211,10 @@ class OnePlaneRefiner(Refiner):
         out = []
         for b, p in enumerate(problems):
             k = 1 + p.num_matches
-            hyps = Pose._unchecked(res.hyp_R[b, :k], res.hyp_t[b, :k])
+            hyps = Pose.trusted(res.hyp_R[b, :k], res.hyp_t[b, :k])
             scores = (np.array(res.score_r[b, :k]), np.array(res.score_t[b, :k]))
             status = "no-matches" if p.num_matches == 0 else "ok"
-            out.append(RefineResult(Pose._unchecked(res.R[b], res.t[b]), hyps, scores, status=status))
+            out.append(RefineResult(Pose.trusted(res.R[b], res.t[b]), hyps, scores, status=status))
         return out
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import _checks
+from .. import validate
 from ..costs import plane_costs
 from ..homography import SCALES, pose_from_homography
 from ..keypoints import SiftOptions, FeatureCache, PlaneMatchOptions, plane_matches
@@ -62,7 +62,7 @@ class HomoRefOptions:
     def __post_init__(self):
         if not isinstance(self.keypoints, PlaneMatchOptions):
             raise ValueError(f"keypoints: expected PlaneMatchOptions, got {type(self.keypoints).__name__}")
-        _checks.option(self.scale, "scale", SCALES)
+        validate.option(self.scale, "scale", SCALES)
 
 
 @register
@@ -99,7 +99,7 @@ class HomoRefRefiner(ImageRefiner):
         Rs, ts = np.stack(Rs), np.stack(ts)
         _, cost_t = plane_costs(Rs, ts, n1, d1, n2, d2)
         best = int(np.argmin(cost_t.sum(axis=1)))
-        return RefineResult(Pose._unchecked(Rs[best], ts[best]), hypotheses=Pose._unchecked(Rs, ts), status="ok")
+        return RefineResult(Pose.trusted(Rs[best], ts[best]), hypotheses=Pose.trusted(Rs, ts), status="ok")
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,7 @@ class NumeRef1RefinerOptions:
             raise ValueError(f"solver: expected NumeRef1Options, got {type(self.solver).__name__}")
         if not isinstance(self.keypoints, PlaneMatchOptions):
             raise ValueError(f"keypoints: expected PlaneMatchOptions, got {type(self.keypoints).__name__}")
-        _checks.integer(self.max_keypoints_per_plane, "max_keypoints_per_plane")
+        validate.integer(self.max_keypoints_per_plane, "max_keypoints_per_plane")
 
 
 _NUME_STATUS = {-1: "no-matches", 0: "max-evaluations", 1: "ok", 2: "ok", 3: "ok", 4: "ok"}
@@ -155,4 +155,4 @@ class NumeRef1Refiner(ImageRefiner):
         status = _NUME_STATUS[res.status]
         if status != "no-matches" and res.num_keypoints == 0:
             status = "no-keypoints"
-        return RefineResult(Pose._unchecked(res.R, res.t), iterations=res.njev, status=status)
+        return RefineResult(Pose.trusted(res.R, res.t), iterations=res.njev, status=status)

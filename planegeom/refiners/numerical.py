@@ -36,5 +36,5 @@ class NumeRef2Refiner(Refiner):
         out = []
         for p in problems:
             res = nume_ref(p.initial.R, p.initial.t, *p.correspondences(), options=self.options)
-            out.append(RefineResult(Pose._unchecked(res.R, res.t), iterations=res.njev, status=_STATUS[res.status]))
+            out.append(RefineResult(Pose.trusted(res.R, res.t), iterations=res.njev, status=_STATUS[res.status]))
         return out

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .. import _checks
+from .. import validate
 from .. import _kernels as kern
 
 __all__ = ["one_plane_hypothesis"]
@@ -22,13 +22,13 @@ def one_plane_hypothesis(R0, t0, n1, d1, n2, d2):
     translation component; the other three degrees of freedom keep their initial values.
     Returns (R (..., 3, 3), t (..., 3)).
     """
-    R0 = _checks.rotations(R0, "R0")
-    t0 = _checks.as_float(t0, "t0", trailing=(3,))
-    n1 = _checks.unit_vectors(n1, "n1")
-    n2 = _checks.unit_vectors(n2, "n2")
-    d1 = _checks.positive(d1, "d1")
-    d2 = _checks.positive(d2, "d2")
-    lead = _checks.lead_shape(R0=(R0, 2), t0=(t0, 1), n1=(n1, 1), n2=(n2, 1), d1=(d1, 0), d2=(d2, 0))
+    R0 = validate.rotations(R0, "R0")
+    t0 = validate.as_float(t0, "t0", trailing=(3,))
+    n1 = validate.unit_vectors(n1, "n1")
+    n2 = validate.unit_vectors(n2, "n2")
+    d1 = validate.positive(d1, "d1")
+    d2 = validate.positive(d2, "d2")
+    lead = validate.lead_shape(R0=(R0, 2), t0=(t0, 1), n1=(n1, 1), n2=(n2, 1), d1=(d1, 0), d2=(d2, 0))
     vec = lambda x: kern.vec_in(kern.flat(x, lead, (3,)))
     R, t = kern.one_plane(kern.mat_in(kern.flat(R0, lead, (3, 3))), vec(t0), vec(n1),
                           kern.flat(d1, lead, ()), vec(n2), kern.flat(d2, lead, ()))

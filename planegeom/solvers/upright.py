@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import _checks
+from .. import validate
 from ..planes import DEFAULT_RANK_TOL
 from ._inputs import solver_inputs
 
@@ -24,7 +24,7 @@ __all__ = ["rotation_about_axis", "nearest_rotation_about_axis", "relpose_rotati
 
 def upright_axis(axis, name: str = "upright_axis") -> np.ndarray:
     """A validated unit (3,) axis."""
-    a = _checks.as_float(axis, name)
+    a = validate.as_float(axis, name)
     if a.shape != (3,):
         raise ValueError(f"{name}: expected a 3-vector, got shape {a.shape}")
     norm = np.linalg.norm(a)
@@ -54,7 +54,7 @@ def _yaw_terms(axis, x, y, w):
 
 def nearest_rotation_about_axis(R, axis) -> np.ndarray:
     """The rotation about ``axis`` (3,) closest to R (..., 3, 3) in the chordal (Frobenius) sense."""
-    R = _checks.rotations(R, "R")
+    R = validate.rotations(R, "R")
     a = upright_axis(axis, "axis")
     # tr(R(θ)ᵀ R) = sum_k (R(θ) e_k) · (R e_k): the alignment objective of the pairs e_k -> R e_k.
     A, B = _yaw_terms(a, np.broadcast_to(np.eye(3), R.shape), np.swapaxes(R, -1, -2), np.ones(R.shape[:-1]))
@@ -92,7 +92,7 @@ class upright_hypotheses:  # noqa: N801 - used like the function-style generator
 
     def __init__(self, axis, rank_tol: float = DEFAULT_RANK_TOL):
         self.axis = upright_axis(axis)
-        self.rank_tol = _checks.finite_scalar(rank_tol, "rank_tol", positive_only=True)
+        self.rank_tol = validate.finite_scalar(rank_tol, "rank_tol", positive_only=True)
 
     def __call__(self, R0, t0, n1, d1, n2, d2, valid):
         w = valid.astype(np.float64)[..., None]

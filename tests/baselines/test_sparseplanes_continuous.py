@@ -18,7 +18,7 @@ from baselines.sparseplanes_continuous import (
     sparseplanes_continuous,
     vec6d_to_rotation,
 )
-from planegeom.problem import MP3D_K
+from planegeom.camera import MP3D_K
 from tests.image_pairs import box_room_pair
 from tests.strategies import exact_correspondences, rng_of, rotations, seeds
 

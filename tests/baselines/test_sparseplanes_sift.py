@@ -16,7 +16,7 @@ from baselines.plane_sift import (
     problem_keypoint_matches,
     rectifying_homography,
 )
-from planegeom.problem import MP3D_K
+from planegeom.camera import MP3D_K
 from tests.image_pairs import box_room_pair
 
 FAST = PlaneSiftOptions(pixels_per_metre=100.0)  # 5x coarser than the original: same code path, ~5x faster

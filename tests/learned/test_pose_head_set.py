@@ -135,6 +135,7 @@ def test_nopesac_pi_runs_the_set_head(tmp_path):
     import dataclasses
 
     import planegeom as pg
+    import planegeom.synth
 
     head = set_head(seed=9).float().double()  # the file holds float32 weights
     config = SMALL_PI.replace(**WIDTHS, matcher_dim=32, matcher_heads=4, matcher_rounds=1)
@@ -142,7 +143,7 @@ def test_nopesac_pi_runs_the_set_head(tmp_path):
     model.pose_head.load_state_dict(head.state_dict())
     path = tmp_path / "pi.pt"
     learned.save_weights(model, path, config.to_dict())
-    P = pg.random_pairs(4, pg.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=2), seed=3)
+    P = pg.synth.random_pairs(4, pg.synth.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=2), seed=3)
     problems = [dataclasses.replace(p, matches=p.matches[:k]) for p, k in zip(P.problems(), (0, 1, 5, 8))]
     results = refiners.get("nopesac-pi", weights=str(path), dtype="float64").refine_batch(problems)
     R, t, _, _ = expected(head, problems, "soft")

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 import learned
 import learned.refiners as lr
 import planegeom as pg
+import planegeom.synth
 from learned.geometry import post_filter
 from planegeom import Pose, refiners
 
@@ -28,7 +29,7 @@ def weights_file(tmp_path_factory, random_model_f64):
 @pytest.fixture(scope="module")
 def problems():
     """Six problems with 0, 1, 2, 5, 8 and 3 candidate matches (40 % wrong)."""
-    P = pg.random_pairs(6, pg.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=2), seed=3)
+    P = pg.synth.random_pairs(6, pg.synth.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=2), seed=3)
     return [dataclasses.replace(p, matches=p.matches[:k]) for p, k in zip(P.problems(), (0, 1, 2, 5, 8, 3))]
 
 
@@ -72,7 +73,7 @@ def test_a_family_without_shipped_weights_is_refused(monkeypatch, tmp_path, prob
 
 
 def test_shipped_mp3d_weights_improve_the_initial_rotation():
-    from planegeom.synthetic import generate
+    from planegeom.synth import generate
 
     items = generate("mp3d-realistic-train", 60, seed=7)
     R_gt = np.stack([it.gt.pose.R for it in items])
@@ -135,13 +136,13 @@ def test_official_checkpoint_file_and_match_limit(tmp_path, random_model_f64, pr
     r = refiners.get("nopesac-maxscore", weights=str(path))
     res = r.refine(problems[3])
     assert res.status == "ok" and res.hypotheses.shape == (6,)
-    P = pg.random_pairs(1, pg.RandomPairsConfig(num_planes=51), seed=0).problems()
+    P = pg.synth.random_pairs(1, pg.synth.RandomPairsConfig(num_planes=51), seed=0).problems()
     with pytest.raises(ValueError, match="problems: item 0 has 51 matches; the NOPE-SAC head takes at most 50"):
         r.refine_batch(P)
 
 
 def test_cls_variant_starts_from_the_top_template():
-    from planegeom.synthetic import generate
+    from planegeom.synth import generate
     from planegeom.templates import load_templates
 
     items = generate("mp3d-realistic-train", 40, seed=8)

@@ -9,7 +9,7 @@ import learned
 from bench.cli import main
 from learned.configs import CONFIGS, Stage, TrainConfig, family_of, get_config
 from learned.train import evaluate, load_checkpoint, prepare, train
-from planegeom.synthetic import generate
+from planegeom.synth import generate
 
 #: 3 iterations: one without and two with the refinement, the learning-rate step inside the second stage
 SMOKE = {"stages": (Stage("pose-init", 1, (), False), Stage("refine", 3, (1,), True)), "batch_size": 4,
@@ -153,7 +153,7 @@ def test_cli_train_rejects_an_unknown_family(tmp_path, capsys):
 
 def test_cached_pair_sets_are_refused_when_made_by_another_generator(data, tmp_path):
     from learned.train import _load_prepared, _save_prepared
-    from planegeom.synthetic import DATA_VERSION
+    from planegeom.synth import DATA_VERSION
 
     meta = {"preset": "mp3d-train", "seed": 1, "n": 8, "data_version": DATA_VERSION}
     path = tmp_path / "cache.pt"

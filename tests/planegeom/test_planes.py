@@ -231,11 +231,11 @@ def test_planeset_trusted_is_the_checked_set_read_only():
     rng = rng_of(2)
     n, d = unit_vectors(rng, (4,)), offsets(rng, (4,))
     masks, emb = rng.random((4, 3, 5)) > 0.5, rng.standard_normal((4, 8))
-    checked, trusted = PlaneSet(n, d, masks, emb), PlaneSet._trusted(n, d, masks, emb)
+    checked, trusted = PlaneSet(n, d, masks, emb), PlaneSet.trusted(n, d, masks, emb)
     for name in ("normals", "offsets", "masks", "embeddings"):
         a, b = getattr(checked, name), getattr(trusted, name)
         assert a.tobytes() == b.tobytes() and a.dtype == b.dtype and not b.flags.writeable
-    assert PlaneSet._trusted(n, d).masks is None and len(PlaneSet._trusted(n, d)) == 4
+    assert PlaneSet.trusted(n, d).masks is None and len(PlaneSet.trusted(n, d)) == 4
 
 
 def test_planeset_take():

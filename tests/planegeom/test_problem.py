@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from planegeom import MP3D_K, PairProblem, PlaneSet, Pose, pad_problems, random_pairs, RandomPairsConfig
+from planegeom import MP3D_K, PairProblem, PlaneSet, Pose, pad_problems
+from planegeom.synth import RandomPairsConfig
+from planegeom.synth import random_pairs
 from tests.strategies import offsets, rng_of, unit_vectors
 
 

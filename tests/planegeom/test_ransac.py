@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from scipy.spatial.transform import Rotation
 
 import planegeom as pg
+import planegeom.synth
 from tests.strategies import rng_of, rotations, seeds, translations, unit_vectors, well_spread_normals
 
 
@@ -55,8 +56,8 @@ def test_recovers_ground_truth_and_inliers_with_half_outliers(sample_size, seed)
 @settings(max_examples=30)
 def test_cost_and_inliers_are_those_of_the_returned_pose(seed):
     rng = rng_of(seed)
-    cfg = pg.RandomPairsConfig(num_planes=7, outlier_ratio=0.4, normal_noise_deg=2.0, offset_noise_m=0.05)
-    P = pg.random_pairs(1, cfg, seed=int(rng.integers(2**31)))
+    cfg = pg.synth.RandomPairsConfig(num_planes=7, outlier_ratio=0.4, normal_noise_deg=2.0, offset_noise_m=0.05)
+    P = pg.synth.random_pairs(1, cfg, seed=int(rng.integers(2**31)))
     opts = pg.RansacOptions(angle_threshold_deg=8.0, offset_threshold_m=0.25)
     res = pg.ransac_planes(P.R0[0], P.t0[0], P.n1[0], P.d1[0], P.n2[0], P.d2[0], options=opts)
     n1w = P.n1[0] @ res.R.T
@@ -119,8 +120,8 @@ def test_all_invalid_returns_initial_pose():
 
 
 def _random_batch(seed, B=5, M=15):
-    cfg = pg.RandomPairsConfig(num_planes=M, outlier_ratio=0.5, normal_noise_deg=1.0, offset_noise_m=0.02)
-    P = pg.random_pairs(B, cfg, seed=seed)
+    cfg = pg.synth.RandomPairsConfig(num_planes=M, outlier_ratio=0.5, normal_noise_deg=1.0, offset_noise_m=0.02)
+    P = pg.synth.random_pairs(B, cfg, seed=seed)
     return P.R0, P.t0, P.n1, P.d1, P.n2, P.d2
 
 

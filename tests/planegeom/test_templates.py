@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from planegeom import Pose
-from planegeom.camera_pairs import upright_camera
+from planegeom.synth.camera_pairs import upright_camera
 from planegeom.templates import load_templates
 
 

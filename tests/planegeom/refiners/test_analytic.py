@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 import planegeom as pg
+import planegeom.synth
 from planegeom import refiners
-from planegeom.problem import MP3D_UP_AXIS
+from planegeom.camera import MP3D_UP_AXIS
 from planegeom.solvers.upright import nearest_rotation_about_axis
 from tests.strategies import exact_correspondences, rng_of
 
@@ -104,7 +105,7 @@ def test_parallel_normals_keep_initial_along_free_directions(name):
 
 
 def test_one_plane_refiners_return_hypotheses_and_scores():
-    P = pg.random_pairs(4, pg.RandomPairsConfig(num_planes=5), seed=5)
+    P = pg.synth.random_pairs(4, pg.synth.RandomPairsConfig(num_planes=5), seed=5)
     for name in ("oneplane-avg", "oneplane-soft", "oneplane-maxscore", "oneplane-mincost"):
         for res, prob in zip(refiners.get(name).refine_batch(P.problems()), P.problems()):
             assert res.hypotheses.shape == (6,)
@@ -113,7 +114,7 @@ def test_one_plane_refiners_return_hypotheses_and_scores():
 
 
 def test_batch_with_mixed_match_counts_equals_one_by_one():
-    P = pg.random_pairs(4, pg.RandomPairsConfig(num_planes=6, outlier_ratio=0.3, normal_noise_deg=2), seed=6)
+    P = pg.synth.random_pairs(4, pg.synth.RandomPairsConfig(num_planes=6, outlier_ratio=0.3, normal_noise_deg=2), seed=6)
     probs = P.problems()
     probs[2] = pg.PairProblem(probs[2].planes1, probs[2].planes2, probs[2].matches[:3], probs[2].initial)
     for name in ALL:
@@ -126,7 +127,7 @@ def test_batch_with_mixed_match_counts_equals_one_by_one():
 
 
 def test_refiners_improve_noisy_rotations():
-    P = pg.random_pairs(200, pg.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=3,
+    P = pg.synth.random_pairs(200, pg.synth.RandomPairsConfig(num_planes=8, outlier_ratio=0.4, normal_noise_deg=3,
                                                   offset_noise_m=0.05, init_rot_noise_deg=15), seed=7)
     base = np.median(pg.rotation_error_deg(P.R0, P.R_gt))
     for name in ("ransac-3pl", "ransac-2pl", "oneplane-maxscore", "oneplane-mincost", "oneplane-soft"):
@@ -139,7 +140,7 @@ def _upright_problems(n, seed, *, outliers=0.0, noise_deg=0.0):
 
     rng = rng_of(seed)
     axis = np.array(MP3D_UP_AXIS)
-    P = pg.random_pairs(n, pg.RandomPairsConfig(num_planes=6, outlier_ratio=outliers, normal_noise_deg=noise_deg,
+    P = pg.synth.random_pairs(n, pg.synth.RandomPairsConfig(num_planes=6, outlier_ratio=outliers, normal_noise_deg=noise_deg,
                                                 init_rot_noise_deg=12, max_rotation_deg=0.0), seed=seed)
     out, gts = [], []
     for prob, t_gt in zip(P.problems(), P.t_gt):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import planegeom as pg
+import planegeom.synth
 from planegeom import refiners
 from planegeom.refiners import Refiner, register
 
@@ -22,7 +23,7 @@ def test_core_refiners_are_listed():
 @pytest.mark.parametrize("name", CORE)
 def test_every_refiner_has_both_entry_points(name):
     r = refiners.get(name)
-    P = pg.random_pairs(3, pg.RandomPairsConfig(num_planes=5, outlier_ratio=0.2, normal_noise_deg=1), seed=4)
+    P = pg.synth.random_pairs(3, pg.synth.RandomPairsConfig(num_planes=5, outlier_ratio=0.2, normal_noise_deg=1), seed=4)
     probs = P.problems()
     batch = r.refine_batch(probs)
     assert len(batch) == 3

@@ -6,7 +6,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from planegeom import warp_planes
-from planegeom.problem import MP3D_UP_AXIS
+from planegeom.camera import MP3D_UP_AXIS
 from planegeom.solvers.upright import (
     nearest_rotation_about_axis,
     relpose_rotation_about_axis,
