@@ -19,8 +19,8 @@ def _demo(args) -> int:
     problems = replace(DemoConfig().problems, num_planes=args.planes, outlier_ratio=args.outliers,
                        normal_noise_deg=args.normal_noise, offset_noise_m=args.offset_noise)
     config = DemoConfig(pairs=args.pairs, seed=args.seed, problems=problems)
-    summaries, ms = run_demo(config)
-    print(format_demo(config, summaries, ms))
+    summaries, ms, notes = run_demo(config)
+    print(format_demo(config, summaries, ms, notes))
     return 0
 
 
@@ -38,13 +38,20 @@ def _microbench(args) -> int:
 
 
 def _compare(args) -> int:
-    from .compare import format_compare, run_compare
+    from .compare import format_compare, render_extra_missing, run_compare
 
-    config = CompareConfig(preset=args.preset, pairs=100 if args.subset else args.pairs, seed=args.seed,
+    preset = args.preset
+    if preset is None:   # the default: the scenes when they can be rendered here, else random plane pairs
+        missing = None if args.data else render_extra_missing()
+        preset = "random" if missing else CompareConfig.preset
+        if missing:
+            print(f"planegeom compare: the synthetic scenes need {missing!r}, which is not installed (pip install "
+                  f"'planegeom[render]'); running on random plane pairs (--preset random)", file=sys.stderr)
+    config = CompareConfig(preset=preset, pairs=100 if args.subset else args.pairs, seed=args.seed,
                            rgb=not args.no_images, slow_pairs=args.slow_pairs,
                            methods=tuple(args.methods) if args.methods else None, data=args.data, workers=args.workers)
-    items, runs, seconds = run_compare(config, progress=not args.quiet)
-    print(format_compare(config, items, runs, seconds))
+    items, runs, seconds, family = run_compare(config, progress=not args.quiet)
+    print(format_compare(config, items, runs, seconds, family))
     return 0
 
 
@@ -122,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     cmp_ = sub.add_parser("compare", help="every registered refiner side by side on a synthetic set (the main job)")
-    cmp_.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synth.PRESETS)")
+    cmp_.add_argument("--preset", default=None, help="preset name (planegeom.synth.PRESETS), or 'random' for random "
+                      "plane pairs (default: mp3d-like, or random when the render extra is not installed)")
     cmp_.add_argument("--pairs", type=_positive_int, default=100)
     cmp_.add_argument("--subset", action="store_true", help="the first 100 pairs (the default size)")
     cmp_.add_argument("--seed", type=int, default=0)

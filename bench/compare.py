@@ -13,23 +13,24 @@ and the column is the median of their per-pair wall times. Then ``nume-ref-1`` a
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 import planegeom as pg
 import planegeom.synth
 
-__all__ = ["CompareConfig", "MethodRun", "run_compare", "format_compare", "paper_rows"]
+from .paper import SECTIONS, paper_pose_rows
+
+__all__ = ["CompareConfig", "MethodRun", "Case", "RANDOM_PROBLEMS", "run_compare", "format_compare",
+           "render_extra_missing"]
 
 
 @dataclass(frozen=True)
 class CompareConfig:
-    """What ``planegeom compare`` runs: ``pairs`` pairs of ``preset`` from ``seed`` (images when ``rgb``),
-    or of the file ``data``; ``slow_pairs`` pairs for slow refiners; ``methods`` (None: all registered)."""
+    """What ``planegeom compare`` runs: ``pairs`` pairs of ``preset`` from ``seed`` (images when ``rgb``;
+    "random": random plane pairs, ``RANDOM_PROBLEMS``), or of the file ``data``; ``slow_pairs`` pairs for slow refiners; ``methods`` (None: all registered)."""
 
     preset: str = "mp3d-like"
     pairs: int = 100
@@ -63,13 +64,50 @@ class MethodRun:
         return float(1e3 * np.median(self.seconds)) if self.seconds.size else float("nan")
 
 
+#: ``planegeom compare --preset random``: random plane pairs (no rendering; ``planegeom.synth.random_pairs``),
+#: 6 correspondences, 3 deg / 5 cm plane noise, 20 % of the matches wrong, an initial pose off by about
+#: 10 deg / 0.5 m.
+RANDOM_PROBLEMS = pg.synth.RandomPairsConfig(num_planes=6, normal_noise_deg=3.0, offset_noise_m=0.05, outlier_ratio=0.2)
+
+
+@dataclass(frozen=True, eq=False)
+class Case:
+    """One pair of a comparison: the problem a refiner sees and the ground-truth pose."""
+
+    problem: pg.PairProblem
+    pose: pg.Pose
+
+
+def render_extra_missing() -> str | None:
+    """The package of the ``render`` extra (Open3D, numba) that cannot be imported here, or None (imports
+    them: generating the scenes needs them anyway)."""
+    import importlib
+
+    for name in ("open3d", "numba"):
+        try:
+            importlib.import_module(name)
+        except ImportError:   # not installed, or (Open3D) a system library it needs is missing
+            return name
+    return None
+
+
 def _items(config: CompareConfig):
+    """(cases, family) of the set the config names."""
     if config.data:
-        return list(pg.synth.load_dataset(config.data)[: config.pairs])
+        data = pg.synth.load_dataset(config.data)
+        return [Case(it.problem, it.gt.pose) for it in data[: config.pairs]], data.family
+    if config.preset == "random":
+        P = pg.synth.random_pairs(config.pairs, RANDOM_PROBLEMS, seed=config.seed)
+        return [Case(p, pg.Pose(R, t)) for p, R, t in zip(P.problems(), P.R_gt, P.t_gt)], None
+    missing = render_extra_missing()
+    if missing:
+        raise ValueError(f"preset: the synthetic scenes of {config.preset!r} need {missing!r}: pip install "
+                         "'planegeom[render]' (or run on random plane pairs: --preset random)")
     from planegeom.synth import generate, get_preset
 
     preset = get_preset(config.preset).replace(rgb=config.rgb)
-    return generate(preset, config.pairs, config.seed, workers=config.workers)
+    items = generate(preset, config.pairs, config.seed, workers=config.workers)
+    return [Case(it.problem, it.gt.pose) for it in items], preset.family
 
 
 def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
@@ -93,8 +131,8 @@ def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
         results = refiner.refine_batch(problems)
     R = np.stack([r.pose.R for r in results])
     t = np.stack([r.pose.t for r in results])
-    R_gt = np.stack([it.gt.pose.R for it in items])
-    t_gt = np.stack([it.gt.pose.t for it in items])
+    R_gt = np.stack([it.pose.R for it in items])
+    t_gt = np.stack([it.pose.t for it in items])
     rot, trans = pg.rotation_error_deg(R, R_gt), pg.translation_error_m(t, t_gt)
     statuses: dict[str, int] = {}
     for r in results:
@@ -104,9 +142,9 @@ def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
 
 
 def run_compare(config: CompareConfig = CompareConfig(), *, progress: bool = False):
-    """Generate (or load) the set and run every refiner; returns (items, runs, set seconds)."""
+    """Generate (or load) the set and run every refiner; returns (items, runs, set seconds, family)."""
     start = time.perf_counter()
-    items = _items(config)
+    items, family = _items(config)
     set_seconds = time.perf_counter() - start
     names = list(config.methods) if config.methods else sorted(pg.refiners.names(), key=lambda n: (n != "initial", n))
     runs = []
@@ -114,22 +152,7 @@ def run_compare(config: CompareConfig = CompareConfig(), *, progress: bool = Fal
         if progress:
             print(f"  running {name} ...", flush=True)
         runs.append(_run_one(name, items, config))
-    return items, runs, set_seconds
-
-
-def paper_rows(section: str = "Matterport3D") -> dict[str, pg.PoseSummary] | None:
-    """The paper's pose rows of ``tab:cam_pose`` from ``shared/paper/tables.json`` when it is present."""
-    path = Path(__file__).resolve().parents[1].parent / "shared" / "paper" / "tables.json"
-    if not path.is_file():
-        return None
-    rows = json.loads(path.read_text())["tables"]["cam_pose"]["sections"].get(section, [])
-    out = {}
-    for r in rows:
-        vals = [r.get(k) for k in ("trans_median_m", "trans_mean_m", "trans_le_1m_pct", "trans_le_0.5m_pct",
-                                    "trans_le_0.2m_pct", "rot_median_deg", "rot_mean_deg", "rot_le_30deg_pct",
-                                    "rot_le_15deg_pct", "rot_le_10deg_pct")]
-        out[r["row"]] = pg.PoseSummary(*(float("nan") if v is None else float(v) for v in vals), 0)
-    return out
+    return items, runs, set_seconds, family
 
 
 def _side_by_side(runs: dict) -> str | None:
@@ -147,8 +170,13 @@ def _side_by_side(runs: dict) -> str | None:
             f"{np.mean(exact.trans_err_m):.3f} m")
 
 
-def format_compare(config: CompareConfig, items, runs, set_seconds: float) -> str:
-    source = config.data or f"{config.preset} (seed {config.seed}{', with images' if config.rgb else ''})"
+def format_compare(config: CompareConfig, items, runs, set_seconds: float, family: str | None = None) -> str:
+    if config.data:
+        source = config.data
+    elif config.preset == "random":
+        source = f"random plane pairs (seed {config.seed})"
+    else:
+        source = f"{config.preset} (seed {config.seed}{', with images' if config.rgb else ''})"
     title = (f"planegeom {pg.__version__}: {len(items)} pairs of {source}, set ready in {set_seconds:.1f} s; "
              f"errors against the ground-truth cam2_from_cam1")
     done = [r for r in runs if r.summary is not None]
@@ -166,7 +194,7 @@ def format_compare(config: CompareConfig, items, runs, set_seconds: float) -> st
     line = _side_by_side({r.name: r for r in runs})
     if line:
         lines.append("  " + line)
-    paper = paper_rows("ScanNet" if config.preset.startswith("scannet") else "Matterport3D")
-    if paper:
-        lines.append(pg.format_pose_table(paper, title="For reference, the paper's rows (real data, tab:cam_pose):"))
+    if family is not None:
+        lines.append(pg.format_pose_table(paper_pose_rows("cam_pose", family),
+                                          title=f"For reference, the paper's {SECTIONS[family]} rows (real data, tab:cam_pose):"))
     return "\n".join(lines)

@@ -35,31 +35,37 @@ class DemoConfig:
 def run_demo(config: DemoConfig = DemoConfig(), methods=None):
     """Run every registered refiner (or ``methods``) on the same problems.
 
-    Returns (summaries, ms per pair) keyed by refiner name; the time is each refiner's batch time
-    divided by the number of pairs.
+    Returns (summaries, ms per pair, notes) keyed by refiner name; the time is each refiner's batch time
+    divided by the number of pairs; notes say why a refiner was left out (unavailable here).
     """
     P = pg.synth.random_pairs(config.pairs, config.problems, seed=config.seed)
     problems = P.problems()
-    summaries, ms_per_pair = {}, {}
+    summaries, ms_per_pair, notes = {}, {}, {}
     # Every refiner that runs on plane-only problems in milliseconds, the baseline first.
     def quick(name):
         cls = pg.refiners.refiner_class(name)
-        return not (cls.requires or cls.slow or cls.unavailable())
+        return not (cls.requires or cls.slow)
 
     names = methods or sorted(filter(quick, pg.refiners.names()), key=lambda n: (n != "initial", n))
     for name in names:
+        reason = pg.refiners.refiner_class(name).unavailable()
+        if reason:
+            notes[name] = f"unavailable: {reason}"
+            continue
         results = pg.refiners.get(name).refine_batch(problems)
         R = np.stack([r.pose.R for r in results])
         t = np.stack([r.pose.t for r in results])
         summaries[name] = pg.pose_summary(pg.rotation_error_deg(R, P.R_gt), pg.translation_error_m(t, P.t_gt))
         ms_per_pair[name] = 1e3 * float(np.mean([r.wall_time_s for r in results]))
-    return summaries, ms_per_pair
+    return summaries, ms_per_pair, notes
 
 
-def format_demo(config: DemoConfig, summaries, ms_per_pair) -> str:
+def format_demo(config: DemoConfig, summaries, ms_per_pair, notes=None) -> str:
     p = config.problems
     title = (f"planegeom {pg.__version__} core demo: {config.pairs} random pairs, {p.num_planes} correspondences each, "
              f"{100 * p.outlier_ratio:.0f}% wrong, plane noise {p.normal_noise_deg:g} deg / {p.offset_noise_m:g} m, "
              f"initial pose noise {p.init_rot_noise_deg:g} deg / {p.init_trans_noise_m:g} m, seed {config.seed}")
     times = {name: f"{ms:.4f}" for name, ms in ms_per_pair.items()}
-    return pg.format_pose_table(summaries, title=title, extra_columns={"ms/pair": times})
+    lines = [pg.format_pose_table(summaries, title=title, extra_columns={"ms/pair": times})]
+    lines += [f"  {name}: {note}" for name, note in (notes or {}).items()]
+    return "\n".join(lines)

@@ -13,10 +13,6 @@ from planegeom.synth import generate, get_preset, preset_meta
 __all__ = ["run_generate", "plot_distributions"]
 
 
-def _family(name: str) -> str:
-    return "scannet" if name.startswith("scannet") else "mp3d"
-
-
 def run_generate(preset: str, n: int, seed: int, out: str | None, *, report: bool, plot: str | None,
                  workers: int = 1, progress: bool = True) -> str:
     """Generate, optionally save, and return the report text (with timing)."""
@@ -32,7 +28,7 @@ def run_generate(preset: str, n: int, seed: int, out: str | None, *, report: boo
     if report or plot:
         stats = set_statistics(items)
         if report:
-            targets = targets_for(_family(preset), realistic=preset.endswith("realistic"))
+            targets = targets_for(p.family, realistic=p.kind == "realistic")
             lines.append(format_report(stats, targets, title=f"{preset}: generated statistics and targets"))
         if plot:
             plot_distributions(items, plot, title=f"{preset}, seed {seed}, {n} pairs")

@@ -178,11 +178,13 @@ def get_config(name: str) -> TrainConfig:
 
 
 def family_of(preset: str) -> str:
-    """The preset family ("mp3d" or "scannet") that ``planegeom train --preset`` names: ``mp3d-like`` ->
-    ``mp3d`` (training reads ``mp3d-train`` and ``mp3d-realistic-train``, never the test set)."""
+    """The dataset family ("mp3d" or "scannet") that ``planegeom train --preset`` names: a family, or any
+    preset of it (``mp3d-like`` -> ``mp3d``; training reads ``mp3d-train`` and ``mp3d-realistic-train``,
+    never the test set)."""
     if not isinstance(preset, str):
         raise ValueError(f"preset: expected a preset name, got {type(preset).__name__}")
-    for family in FAMILY_WEIGHTS:
-        if preset == family or preset.startswith(family + "-"):
-            return family
-    raise ValueError(f"preset: {preset!r} names no known family; expected one of {', '.join(f'{f}-like' for f in FAMILY_WEIGHTS)}")
+    if preset in FAMILY_WEIGHTS:
+        return preset
+    from planegeom.synth import get_preset
+
+    return get_preset(preset).family

@@ -32,7 +32,8 @@ from .adapters import (
 from .costs import plane_costs
 from .fusion import fuse_avg, fuse_max_score, fuse_min_cost, fuse_soft
 from .matching import assignment_pairs, geometric_affinity, geometric_distances, mutual_matches, sinkhorn
-from .nume_ref import NumeRefOptions, NumeRefResult, nume_ref
+from .nume_ref_1 import NumeRef1Options, NumeRef1Result, nume_ref_1
+from .nume_ref_2 import NumeRef2Options, NumeRef2Result, nume_ref_2
 from .metrics import (
     PoseSummary,
     format_pose_table,
@@ -109,9 +110,12 @@ __all__ = [
     "matrix_to_quat_wxyz",
     "mutual_matches",
     "normal_rank",
-    "nume_ref",
-    "NumeRefOptions",
-    "NumeRefResult",
+    "nume_ref_1",
+    "nume_ref_2",
+    "NumeRef1Options",
+    "NumeRef1Result",
+    "NumeRef2Options",
+    "NumeRef2Result",
     "one_plane_hypothesis",
     "oneplane_ransac",
     "OnePlaneOptions",
@@ -151,11 +155,12 @@ __all__ = [
 ]
 
 
-#: Old names of the data wing, importable from ``planegeom`` for one more release: name -> new home.
+#: Old names (the data wing's, Nume-Ref-II's), importable from ``planegeom`` for one more release: name -> new home.
 _MOVED = {name: f"planegeom.synth.{name}" for name in (
     "PLANE_KINDS", "RoomConfig", "Scene", "generate_scene", "Dataset", "GroundTruth", "PairItem", "load_dataset",
     "save_dataset", "random_pairs", "RandomPairs", "RandomPairsConfig", "generate", "stream", "PRESETS", "get_preset")}
-_MOVED.update(synthetic="planegeom.synth", observe="planegeom.synth.observe")
+_MOVED.update(synthetic="planegeom.synth", observe="planegeom.synth.observe", nume_ref="planegeom.nume_ref_2.nume_ref_2",
+              NumeRefOptions="planegeom.nume_ref_2.NumeRef2Options", NumeRefResult="planegeom.nume_ref_2.NumeRef2Result")
 
 
 def __getattr__(name):

@@ -17,7 +17,7 @@ import numpy as np
 from . import validate
 from . import _kernels as kern
 
-__all__ = ["fuse_avg", "fuse_soft", "fuse_min_cost", "fuse_max_score"]
+__all__ = ["fuse_avg", "fuse_soft", "fuse_min_cost", "fuse_max_score", "FUSION_RULES", "FUSIONS"]
 
 
 def _check_hypotheses(R, t, valid):
@@ -116,3 +116,30 @@ def fuse_max_score(R, t, score_r, score_t, valid=None, *, return_index: bool = F
     i_r, i_t = _argmin_valid(-s_r, v), _argmin_valid(-s_t, v)
     out = _take(R, t, i_r, i_t)
     return (*out, i_r, i_t) if return_index else out
+
+
+# The fusion rules of ``oneplane_ransac``, on inputs it has already checked: hypotheses R (..., K, 3, 3),
+# t (..., K, 3), valid (..., K), costs (..., K, M), scores (..., K) -> (R (..., 3, 3), t (..., 3)).
+
+def _rule_avg(R, t, valid, cost_r, cost_t, score_r, score_t):
+    ones = np.ones(valid.shape)
+    return _fuse_weighted(R, t, _normalised(ones, valid, "scorer"), _normalised(ones, valid, "scorer"))
+
+
+def _rule_soft(R, t, valid, cost_r, cost_t, score_r, score_t):
+    w_r, w_t = (validate.weights(s, "scorer", valid.shape) for s in (score_r, score_t))
+    return _fuse_weighted(R, t, _normalised(w_r, valid, "scorer"), _normalised(w_t, valid, "scorer"))
+
+
+def _rule_min_cost(R, t, valid, cost_r, cost_t, score_r, score_t):
+    return _take(R, t, _argmin_valid(cost_r.sum(-1), valid), _argmin_valid(cost_t.sum(-1), valid))
+
+
+def _rule_max_score(R, t, valid, cost_r, cost_t, score_r, score_t):
+    return _take(R, t, _argmin_valid(-score_r, valid), _argmin_valid(-score_t, valid))
+
+
+#: Fusion name -> rule (paper Sec. 4.2), as ``oneplane_ransac`` and the fusion refiners use them.
+FUSION_RULES = {"avg": _rule_avg, "min-cost": _rule_min_cost, "max-score": _rule_max_score, "soft": _rule_soft}
+#: The fusion names, in the paper's order.
+FUSIONS = tuple(FUSION_RULES)

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import validate
 from . import _kernels as kern
-from .fusion import _argmin_valid, _fuse_weighted, _normalised, _take
+from .fusion import FUSION_RULES, FUSIONS, _take
 
 __all__ = [
     "HypothesisGenerator",
@@ -107,8 +107,6 @@ class SoftInlierScorer:
             out.append(_masked_softmax(x.sum(axis=-1) / self.temperature, hyp_valid))
         return out[0], out[1]
 
-
-FUSIONS = ("avg", "min-cost", "max-score", "soft")
 
 
 @dataclass(frozen=True)
@@ -215,14 +213,7 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
         raise ValueError("scorer: returned NaN or infinite scores")
 
     # The batch-first views go back to the kernel layout without copies inside the fusion helpers.
-    if options.fusion == "min-cost":
-        R, t = _take(hyp_R, hyp_t, _argmin_valid(cost_r.sum(-1), hyp_valid), _argmin_valid(cost_t.sum(-1), hyp_valid))
-    elif options.fusion == "max-score":
-        R, t = _take(hyp_R, hyp_t, _argmin_valid(-score_r, hyp_valid), _argmin_valid(-score_t, hyp_valid))
-    else:
-        w_r, w_t = ((np.ones(hyp_valid.shape),) * 2 if options.fusion == "avg" else
-                    (validate.weights(s, "scorer", hyp_valid.shape) for s in (score_r, score_t)))
-        R, t = _fuse_weighted(hyp_R, hyp_t, _normalised(w_r, hyp_valid, "scorer"), _normalised(w_t, hyp_valid, "scorer"))
+    R, t = FUSION_RULES[options.fusion](hyp_R, hyp_t, hyp_valid, cost_r, cost_t, score_r, score_t)
 
     m = v.sum(axis=-1)
     if np.any(m <= 1):

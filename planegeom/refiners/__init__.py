@@ -15,7 +15,8 @@ from importlib import metadata
 
 from ..problem import PairProblem, RefineResult
 
-__all__ = ["Refiner", "NoOptions", "register", "get", "names", "ENTRY_POINT_GROUP", "REQUIREMENTS", "refiner_class"]
+__all__ = ["Refiner", "NoOptions", "register", "get", "names", "ENTRY_POINT_GROUP", "REQUIREMENTS", "EXTRAS",
+           "UnavailableRefiner", "refiner_class"]
 
 ENTRY_POINT_GROUP = "planegeom.refiners"
 
@@ -112,13 +113,48 @@ def names() -> list[str]:
     return sorted(set(_REGISTRY) | set(_entry_points()))
 
 
+_OWN_PACKAGES = ("planegeom", "learned", "baselines", "bench")
+#: The optional dependencies of refiners outside the core, and the extra that installs each.
+EXTRAS = {"torch": "learned", "open3d": "render", "numba": "render", "matplotlib": "plot"}
+
+
+class UnavailableRefiner(Refiner):
+    """The stand-in of an entry-point refiner whose module needs a package that is not installed: it is
+    listed, reports ``unavailable()`` with the command that installs the package, and cannot be built."""
+
+    reason: str = ""
+
+    @classmethod
+    def unavailable(cls) -> str:
+        return cls.reason
+
+    def __init__(self, options=None):
+        raise ValueError(f"name: the refiner {self.name!r} {self.reason}")
+
+
+def _unavailable_refiner(name: str, missing: ModuleNotFoundError) -> type:
+    package = (missing.name or "").split(".")[0]
+    fix = f"pip install 'planegeom[{EXTRAS[package]}]'" if package in EXTRAS else f"pip install {package}"
+    reason = f"needs the package {package!r}, which is not installed ({fix})"
+    return type(f"Unavailable_{name.replace('-', '_')}", (UnavailableRefiner,), {"name": name, "reason": reason,
+                                                                              "__doc__": f"{name}: {reason}."})
+
+
 def refiner_class(name: str) -> type:
-    """The ``Refiner`` subclass registered (or offered by an entry point) as ``name``."""
+    """The ``Refiner`` subclass registered (or offered by an entry point) as ``name``; for an entry point
+    whose package is missing, a stand-in whose ``unavailable()`` says which package and how to install it."""
     if name not in _REGISTRY:
         ep = _entry_points().get(name)
         if ep is None:
             raise ValueError(f"name: no refiner called {name!r}; available: {', '.join(names())}")
-        cls = ep.load()
+        try:
+            cls = ep.load()
+        except ModuleNotFoundError as exc:
+            if (exc.name or "").split(".")[0] in _OWN_PACKAGES:
+                raise   # a module of this project is missing: a broken install, not a missing extra
+            cls = _unavailable_refiner(name, exc)
+            _REGISTRY.setdefault(name, cls)
+            return _REGISTRY[name]
         if not (isinstance(cls, type) and issubclass(cls, Refiner)):
             raise ValueError(f"name: the entry point {name!r} ({ep.value}) is not a Refiner subclass")
         if cls.name != name:
@@ -128,8 +164,11 @@ def refiner_class(name: str) -> type:
 
 
 def get(name: str, **options) -> Refiner:
-    """The refiner ``name`` built with ``options`` (its Options fields; unknown names are an error)."""
+    """The refiner ``name`` built with ``options`` (its Options fields; unknown names are an error; an
+    unavailable refiner is an error that says why)."""
     cls = refiner_class(name)
+    if issubclass(cls, UnavailableRefiner):
+        raise ValueError(f"name: the refiner {name!r} {cls.unavailable()}")
     known = {f.name for f in fields(cls.Options)}
     unknown = sorted(set(options) - known)
     if unknown:

@@ -20,7 +20,7 @@ from .. import validate
 from ..costs import plane_costs
 from ..homography import SCALES, pose_from_homography
 from ..keypoints import SiftOptions, FeatureCache, PlaneMatchOptions, plane_matches
-from ..nume_ref import NumeRef1Options, nume_ref_1
+from ..nume_ref_1 import NumeRef1Options, nume_ref_1
 from ..pose import Pose
 from ..problem import RefineResult
 from ..rotations import project_to_so3

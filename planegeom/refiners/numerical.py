@@ -1,22 +1,22 @@
-"""The core's numerical refiners: robust least squares on plane parameters (``planegeom.nume_ref``)."""
+"""The core's numerical refiners: robust least squares on plane parameters (``planegeom.nume_ref_2``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..nume_ref import NumeRefOptions, nume_ref
+from ..nume_ref_2 import NumeRef2Options, nume_ref_2
 from ..pose import Pose
 from ..problem import RefineResult
 from . import Refiner, register
 
-__all__ = ["NumeRef2Options", "NumeRef2Refiner"]
+__all__ = ["NumeRef2RefinerOptions", "NumeRef2Refiner"]
 
 _STATUS = {-1: "no-matches", 0: "max-evaluations", 1: "ok", 2: "ok", 3: "ok", 4: "ok"}
 
 
 @dataclass(frozen=True)
-class NumeRef2Options(NumeRefOptions):
-    """``NumeRefOptions`` with the refiner's defaults, chosen by ``planegeom tune`` on 300 pairs of
+class NumeRef2RefinerOptions(NumeRef2Options):
+    """``NumeRef2Options`` with the refiner's defaults, chosen by ``planegeom tune`` on 300 pairs of
     ``mp3d-realistic-train`` (seed 1): Huber scale 0.2 m, rotation-prior weight 3 per radian
     (8.20°, 0.990 m there, against 8.72°, 1.065 m at 0.8 m and 1, the choice before data version 2)."""
 
@@ -30,11 +30,11 @@ class NumeRef2Refiner(Refiner):
     distance with a geodesic prior towards the initial rotation; one ``least_squares`` call per problem."""
 
     name = "nume-ref-2"
-    Options = NumeRef2Options
+    Options = NumeRef2RefinerOptions
 
     def _solve(self, problems):
         out = []
         for p in problems:
-            res = nume_ref(p.initial.R, p.initial.t, *p.correspondences(), options=self.options)
+            res = nume_ref_2(p.initial.R, p.initial.t, *p.correspondences(), options=self.options)
             out.append(RefineResult(Pose.trusted(res.R, res.t), iterations=res.njev, status=_STATUS[res.status]))
         return out

@@ -160,6 +160,15 @@ class Dataset(Sequence):
     def __len__(self) -> int:
         return int(self._a["overlap"].shape[0])
 
+    @property
+    def family(self) -> str | None:
+        """"mp3d" or "scannet": the family recorded with the set (files written before it was recorded:
+        the template set all its problems share), None for a set that mixes families."""
+        if "family" in self.meta:
+            return self.meta["family"]
+        families = set(self._template_set)
+        return families.pop() if len(families) == 1 else None
+
     def __repr__(self) -> str:
         return f"Dataset({self.path!r}, {len(self)} pairs, preset {self.meta.get('preset')!r})"
 

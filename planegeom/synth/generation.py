@@ -24,15 +24,14 @@ preset (masks at a lower resolution cover the same field of view, see ``render.s
 """
 from __future__ import annotations
 
-import atexit
-import weakref
 from collections.abc import Iterator
 
 from .. import validate
-from . import _blocks, render
+from . import render
 from .dataset import PairItem
 from .observations import room_items
 from .presets import SyntheticPreset, get_preset
+from .workers import WorkerPool
 
 __all__ = ["generate", "generate_pair", "stream"]
 
@@ -73,50 +72,13 @@ def _generate_chunk(args) -> list[PairItem]:
     return [generate_pair(preset, seed, i, cache=cache) for i in indices]
 
 
-def _generate_block(args) -> tuple[str, int]:
-    """``_generate_chunk`` in a worker process, its items pickled into a shared-memory block
-    (``_blocks.write``; args end with the block the parent offers, or None, and the prefix of new
-    blocks' names)."""
-    *chunk_args, offer, prefix = args
-    return _blocks.write(_generate_chunk(chunk_args), offer, prefix)
-
-
 def _parallel_chunks(preset: SyntheticPreset, seed: int, chunks: Iterator[list[int]], workers: int) -> Iterator[list[PairItem]]:
     """The items of each index chunk, in order, made by ``workers`` processes. A bounded window of
     chunks is in flight: deep enough that a slow room does not leave the other workers idle, shallow
-    with 640 x 480 images. Closing the iterator early waits for the chunks in flight (about a second);
-    every shared-memory block is freed on the way out, also after an error."""
-    import collections
-    import multiprocessing as mp
-
-    blocks = _blocks.BlockPool()
-    # An error stops the pool; a block a worker made but had not yet handed over is then freed by
-    # multiprocessing's resource tracker when the interpreter exits.
-    with mp.get_context("spawn").Pool(workers, _init_worker) as pool:
-        window: collections.deque = collections.deque()
-
-        def submit() -> bool:
-            chunk = next(chunks, None)
-            if chunk is not None:
-                offer = blocks.offer()
-                window.append((pool.apply_async(_generate_block, ((preset, seed, chunk, offer, blocks.prefix),)), offer))
-            return chunk is not None
-
-        try:
-            for _ in range((2 if preset.rgb else 8) * workers):
-                if not submit():
-                    break
-            while window:
-                task, offer = window.popleft()
-                items = blocks.take(task.get(), offer)
-                submit()
-                yield items
-        finally:
-            for task, offer in window:
-                task.wait()
-                if task.successful():
-                    blocks.take(task.get(), offer, load=False)
-            blocks.close()
+    with 640 x 480 images. Closing the iterator stops the workers."""
+    with WorkerPool(workers, _init_worker) as pool:
+        yield from pool.ordered(_generate_chunk, ((preset, seed, chunk) for chunk in chunks),
+                                window=(2 if preset.rgb else 8) * workers)
 
 
 def _chunk_step(preset: SyntheticPreset) -> int:
@@ -166,9 +128,8 @@ def generate(preset: SyntheticPreset | str, n: int, seed: int = 0, *, workers: i
 def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, workers: int = 1) -> Iterator[PairItem]:
     """An endless stream of pairs ``start, start + 1, ...`` of (preset, seed), for training; with
     ``workers`` > 1 the pairs are made by processes, in chunks of whole rooms, and arrive in order
-    (the same items as serially). Closing a parallel stream waits for the chunks in flight (about a
-    second) and frees the shared-memory blocks that carried them (``_blocks``); a parallel stream still
-    open when the interpreter exits is closed then."""
+    (the same items as serially). Closing a parallel stream (or dropping it, or the interpreter
+    exiting) stops its workers."""
     preset = get_preset(preset) if isinstance(preset, str) else preset
     validate.integer(workers, "workers", minimum=1)
     validate.integer(start, "start", minimum=0)
@@ -178,28 +139,5 @@ def stream(preset: SyntheticPreset | str, seed: int = 0, *, start: int = 0, work
         while True:
             yield generate_pair(preset, seed, i, cache=cache)
             i += 1
-    runs = _closed_at_exit(_parallel_chunks(preset, seed, (list(c) for c in _chunks(start, None, _chunk_step(preset))),
-                                            workers))
-    for items in runs:
+    for items in _parallel_chunks(preset, seed, (list(c) for c in _chunks(start, None, _chunk_step(preset))), workers):
         yield from items
-
-
-#: Parallel runs of open streams (``_closed_at_exit``).
-_open_runs: weakref.WeakSet = weakref.WeakSet()
-
-
-def _closed_at_exit(run: Iterator) -> Iterator:
-    """``run`` (a ``_parallel_chunks`` iterator), to be closed when the interpreter exits with it still
-    open. That runs before multiprocessing's own exit handler stops the pool; after it, the run's
-    clean-up would wait forever for the chunks in flight."""
-    import multiprocessing.util  # noqa: F401  (registers multiprocessing's exit handler; the last registered runs first)
-
-    atexit.unregister(_close_open_runs)
-    atexit.register(_close_open_runs)
-    _open_runs.add(run)
-    return run
-
-
-def _close_open_runs() -> None:
-    for run in list(_open_runs):
-        run.close()

@@ -27,7 +27,12 @@ from .observe import (
 )
 from .scene import RoomConfig
 
-__all__ = ["SyntheticPreset", "PRESETS", "get_preset", "preset_meta", "DATA_VERSION", "MP3D_ROOMS", "SCANNET_ROOMS"]
+__all__ = ["KINDS", "SPLITS", "SyntheticPreset", "PRESETS", "get_preset", "preset_meta", "DATA_VERSION", "MP3D_ROOMS", "SCANNET_ROOMS"]
+
+
+#: What a preset's observations are (``SyntheticPreset.kind``) and which split it belongs to.
+KINDS = ("like", "noise", "realistic")
+SPLITS = ("test", "train")
 
 
 @dataclass(frozen=True)
@@ -46,7 +51,11 @@ class SyntheticPreset:
     relative pose; camera_margin_m: least distance of both cameras from walls, floor, ceiling and
     furniture; overlap_decay: None, or a selection preference for low overlap: a candidate pair with
     overlap o is kept with probability exp(-o / overlap_decay) (real pair sets were selected from
-    scans with a bias towards wide baselines; this knob models that selection).
+    scans with a bias towards wide baselines; this knob models that selection); kind: what its
+    observations are, one of ``KINDS`` ("like": exact planes with oracle matching, "noise": the paper's
+    plane-noise ablation with oracle matching, "realistic": detection noise, misses, spurious planes
+    and a matcher); split: "test" or "train" (training streams, other rooms; options are tuned there).
+    The family ("mp3d" or "scannet") is that of the camera templates, ``family``.
     """
 
     name: str
@@ -68,8 +77,12 @@ class SyntheticPreset:
     placements: int = 16
     camera_margin_m: float = 0.4
     overlap_decay: float | None = None
+    kind: str = "like"
+    split: str = "test"
 
     def __post_init__(self):
+        validate.option(self.kind, "kind", KINDS)
+        validate.option(self.split, "split", SPLITS)
         if not (self.matcher == "oracle" or isinstance(self.matcher, (CorruptedMatcher, SinkhornMatcher))):
             raise ValueError(f"matcher: expected 'oracle', a CorruptedMatcher or a SinkhornMatcher, got {self.matcher!r}")
         if not isinstance(self.initial, (RegressionInit, TemplateInit, IdentityInit)):
@@ -94,6 +107,11 @@ class SyntheticPreset:
             raise ValueError(f"overlap_range: expected 0 <= low < high <= 1, got {self.overlap_range}")
         for name in ("min_matches", "pairs_per_room", "max_attempts", "placements"):
             validate.integer(getattr(self, name), name, minimum=0 if name == "min_matches" else 1)
+
+    @property
+    def family(self) -> str:
+        """The dataset family the preset imitates: "mp3d" or "scannet" (its camera templates)."""
+        return self.cameras.templates
 
     @property
     def mask_size(self) -> tuple[int, int]:
@@ -155,13 +173,15 @@ def _register_presets() -> None:
     for family, make in (("mp3d", _mp3d), ("scannet", _scannet)):
         PRESETS[f"{family}-like"] = make(f"{family}-like")
         for level in ("0.1m-5deg", "0.2m-10deg", "0.3m-15deg"):
-            PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level))
+            PRESETS[f"{family}-noise-{level}"] = make(f"{family}-noise-{level}", detection=DetectionModel.preset(level),
+                                                      kind="noise")
         PRESETS[f"{family}-realistic"] = make(f"{family}-realistic", detection=_realistic_detection(),
-                                              appearance=_REALISTIC_APPEARANCE[family], matcher=_REALISTIC_MATCHER)
+                                              appearance=_REALISTIC_APPEARANCE[family], matcher=_REALISTIC_MATCHER,
+                                              kind="realistic")
         # Training streams: plane sets for the pose head (which reads no masks) at 32 x 24, consecutive
         # pairs sharing a room. Their plane statistics (visible and matched planes, normal ranks, overlap)
         # stay close to the test sets' (README, Performance).
-        train = dict(_TRAIN, pairs_per_room=_TRAIN_PAIRS_PER_ROOM[family])
+        train = dict(_TRAIN, pairs_per_room=_TRAIN_PAIRS_PER_ROOM[family], split="train")
         PRESETS[f"{family}-train"] = make(f"{family}-train", **train)
         PRESETS[f"{family}-realistic-train"] = dataclasses.replace(
             PRESETS[f"{family}-realistic"], name=f"{family}-realistic-train", **train)
@@ -184,7 +204,9 @@ DATA_VERSION = 2
 
 
 def preset_meta(preset: SyntheticPreset, seed: int, n: int) -> dict:
-    """JSON-serialisable description of a generated set (stored in its file)."""
-    return {"preset": preset.name, "seed": int(seed), "n": int(n), "planegeom": __version__,
+    """JSON-serialisable description of a generated set (stored in its file): the preset's name, family,
+    kind and split, the seed, the number of pairs, the versions and every knob."""
+    return {"preset": preset.name, "family": preset.family, "kind": preset.kind, "split": preset.split,
+            "seed": int(seed), "n": int(n), "planegeom": __version__,
             "data_version": DATA_VERSION, "config": json.loads(json.dumps(dataclasses.asdict(preset), default=repr))}
 

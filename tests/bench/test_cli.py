@@ -26,26 +26,28 @@ def test_demo_prints_every_quick_plane_only_method(capsys):
     out = capsys.readouterr().out
     for name in planegeom.refiners.names():
         cls = planegeom.refiners.refiner_class(name)
-        assert (name in out) == (not cls.requires and not cls.slow and not cls.unavailable()), name
+        assert (name in out) == (not cls.requires and not cls.slow), name
+        if name in out and cls.unavailable():
+            assert f"{name}: unavailable: {cls.unavailable()}" in out
     assert "Translation" in out and "Rotation" in out and "ms/pair" in out
 
 
 def test_demo_refiners_beat_the_initial_pose():
-    summaries, _ = run_demo(DemoConfig(pairs=300, seed=1))
+    summaries, _, _ = run_demo(DemoConfig(pairs=300, seed=1))
     for name in ("ransac-3pl", "ransac-2pl", "oneplane-maxscore", "oneplane-soft", "oneplane-mincost"):
         assert summaries[name].rot_median_deg < summaries["initial"].rot_median_deg, name
 
 
 def test_demo_is_deterministic():
-    a, _ = run_demo(DemoConfig(pairs=50, seed=5))
-    b, _ = run_demo(DemoConfig(pairs=50, seed=5))
+    a, _, _ = run_demo(DemoConfig(pairs=50, seed=5))
+    b, _, _ = run_demo(DemoConfig(pairs=50, seed=5))
     assert a == b
 
 
 def test_format_demo_has_title():
     config = DemoConfig(pairs=20)
-    s, ms = run_demo(config)
-    assert format_demo(config, s, ms).splitlines()[0].startswith("planegeom")
+    s, ms, notes = run_demo(config)
+    assert format_demo(config, s, ms, notes).splitlines()[0].startswith("planegeom")
 
 
 def test_microbench_small(tmp_path, capsys):

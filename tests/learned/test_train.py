@@ -140,13 +140,14 @@ def test_configs():
 
 def test_family_of():
     assert family_of("mp3d-like") == "mp3d" and family_of("scannet-realistic-train") == "scannet"
-    with pytest.raises(ValueError, match="preset: 'nyu-like' names no known family"):
+    assert family_of("scannet") == "scannet"
+    with pytest.raises(ValueError, match="preset: no preset called 'nyu-like'"):
         family_of("nyu-like")
 
 
 def test_cli_train_rejects_an_unknown_family(tmp_path, capsys):
     assert main(["train", "--preset", "nyu-like", "--config", "small", "--out", str(tmp_path)]) == 2
-    assert "names no known family" in capsys.readouterr().err
+    assert "no preset called 'nyu-like'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--config", "huge", "--out", str(tmp_path)])
 

@@ -8,7 +8,8 @@ import pytest
 import planegeom as pg
 from planegeom import refiners
 from planegeom.keypoints import FeatureCache, PlaneMatchOptions
-from planegeom.nume_ref import NumeRef1Options, NumeRefOptions
+from planegeom.nume_ref_1 import NumeRef1Options
+from planegeom.nume_ref_2 import NumeRef2Options
 from planegeom.refiners.image import HomoRefOptions, HomoRefRefiner, NumeRef1Refiner, NumeRef1RefinerOptions
 from tests.image_pairs import box_room_pair
 
@@ -89,7 +90,7 @@ def test_featureless_walls_fall_back(rooms):
     np.testing.assert_array_equal(homo.pose.t, p.initial.t)
     one = _get("nume-ref-1").refine(p)
     # without keypoints, Nume-Ref-I is Nume-Ref-II with the same plane and prior settings
-    plain = NumeRefOptions()
+    plain = NumeRef2Options()
     two = refiners.get("nume-ref-2", huber_delta_m=plain.huber_delta_m, rot_prior_weight=plain.rot_prior_weight).refine(p)
     assert one.status == "no-keypoints"
     np.testing.assert_allclose(one.pose.R, two.pose.R, atol=1e-9)

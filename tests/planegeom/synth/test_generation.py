@@ -177,23 +177,15 @@ def test_stream_continues_the_set_serial_or_parallel():
     assert first[0].problem.planes1.masks.shape[1:] == (24, 32)  # training streams: coarse masks
 
 
-def _shared_blocks(pid: int | None = None) -> set[str]:
-    """The shared-memory blocks of the runs of process ``pid`` (default: this one)."""
-    from planegeom.synth import _blocks
+def test_closing_a_parallel_stream_stops_its_workers():
+    import multiprocessing as mp
 
-    return {f for f in os.listdir("/dev/shm") if f.startswith(_blocks.owner_prefix(pid))}
-
-
-@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to list shared-memory blocks in")
-def test_parallel_generation_leaves_no_shared_memory_blocks():
-    # Workers hand their chunks over in shared-memory blocks; the parent frees every one, also the
-    # chunks still in flight when a stream is closed after its first pair.
-    before = _shared_blocks()
     s = stream("scannet-train", seed=3, workers=2)
     first = next(s)
+    assert len(mp.active_children()) >= 2
     s.close()
+    assert mp.active_children() == []
     assert generate("scannet-train", 1, seed=3, workers=2)[0].gt.pose.t.tobytes() == first.gt.pose.t.tobytes()
-    assert _shared_blocks() - before == set()
 
 
 _OPEN_STREAM_AT_EXIT = """
@@ -205,22 +197,26 @@ if __name__ == "__main__":
 """
 
 
-@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to list shared-memory blocks in")
-def test_a_parallel_stream_left_open_does_not_hang_the_interpreter_at_exit(tmp_path):
-    # Without closing the stream first, its clean-up at exit would wait for chunks from a stopped pool.
+def _run_script(tmp_path, text: str, **popen):
+    """A Python child running ``text`` with this checkout on its path, as ``subprocess.Popen``."""
     import subprocess
     import sys
-
-    script = tmp_path / "open_stream.py"
-    script.write_text(_OPEN_STREAM_AT_EXIT)
     from pathlib import Path
 
     import planegeom
 
+    script = tmp_path / "script.py"
+    script.write_text(text)
     root = str(Path(planegeom.__file__).resolve().parents[1])   # this checkout, installed or not
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
-    with subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                          text=True, env=env) as child:
+    return subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, **popen)
+
+
+def test_a_parallel_stream_left_open_does_not_hang_the_interpreter_at_exit(tmp_path):
+    import subprocess
+
+    with _run_script(tmp_path, _OPEN_STREAM_AT_EXIT) as child:
         try:
             out, err = child.communicate(timeout=240)
         except subprocess.TimeoutExpired:
@@ -229,28 +225,34 @@ def test_a_parallel_stream_left_open_does_not_hang_the_interpreter_at_exit(tmp_p
     assert child.returncode == 0, err
     assert out.strip() == "20"
     assert "leaked" not in err
-    assert _shared_blocks(child.pid) == set()
 
 
-def test_a_parallel_run_reuses_its_shared_memory_blocks(monkeypatch):
-    # 24 chunks of 16 pairs through a window of 16 chunks (8 per worker): the blocks of the first window
-    # carry the rest (a chunk larger than its block gets a new one, and the smaller block is freed).
-    from planegeom.synth import _blocks
+_STREAM_UNTIL_KILLED = """
+import itertools, time
+from planegeom.synth import stream
+if __name__ == "__main__":
+    s = stream("scannet-train", seed=3, workers=2)
+    print(len(list(itertools.islice(s, 40))), flush=True)
+    time.sleep(600)
+"""
 
-    used, offered = [], []
-    take = _blocks.BlockPool.take
 
-    def spy(self, handle, offer, *, load=True):
-        used.append(handle[0])
-        offered.append(offer)
-        return take(self, handle, offer, load=load)
+@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to look for left-over named resources in")
+def test_a_killed_parallel_run_leaves_nothing_in_dev_shm(tmp_path):
+    # SIGKILL of the whole process group (parent, workers, resource tracker): nothing may stay behind
+    # (the library pools leave their named semaphores there).
+    import signal
 
-    monkeypatch.setattr(_blocks.BlockPool, "take", spy)
-    items = generate("scannet-train", 24 * 16, seed=3, workers=2)
-    assert len(items) == 384 and len(used) == 24
-    assert offered[:16] == [None] * 16 and all(o is not None for o in offered[16:])
-    reused = sum(o is not None and o[0] == u for o, u in zip(offered, used))
-    assert reused >= 4 and len(set(used)) == 16 + (8 - reused)
+    before = set(os.listdir("/dev/shm"))
+    with _run_script(tmp_path, _STREAM_UNTIL_KILLED, start_new_session=True) as child:
+        try:
+            assert child.stdout.readline().strip() == "40", child.stderr.read()
+            running = set(os.listdir("/dev/shm")) - before
+        finally:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+    assert running == set()
+    assert set(os.listdir("/dev/shm")) - before == set()
 
 
 def test_no_pairs_start_no_pool(monkeypatch):
