@@ -24,21 +24,37 @@ def _demo(args) -> int:
     return 0
 
 
+def _command(argv: list[str] | None) -> str:
+    """The command line that reruns this run, for its results record."""
+    return "planegeom " + " ".join(sys.argv[1:] if argv is None else argv)
+
+
+def _save_record(args, benchmark: str, headline: dict, report) -> None:
+    if args.json:
+        from .results import record, write_record
+
+        write_record(args.json, record(benchmark, _command(args.argv), headline, report))
+        print(f"wrote {args.json}")
+
+
+def _check_json(args) -> None:
+    if getattr(args, "json", None):
+        from planegeom.files import check_output_path
+
+        check_output_path(args.json, "json", suffix=".json")
+
+
 def _microbench(args) -> int:
-    from .core_throughput import format_report, run_core_throughput
+    from .core_throughput import format_report, headline, run_core_throughput
 
     report = run_core_throughput(pairs=args.pairs, planes=args.planes, repeats=args.repeats, seed=args.seed)
     print(format_report(report))
-    if args.json:
-        import json
-
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
+    _save_record(args, "microbench", headline(report), report)
     return 0
 
 
 def _compare(args) -> int:
-    from .compare import format_compare, render_extra_missing, run_compare
+    from .compare import compare_headline, compare_report, format_compare, render_extra_missing, run_compare
 
     preset = args.preset
     if preset is None:   # the default: the scenes when they can be rendered here, else random plane pairs
@@ -52,6 +68,7 @@ def _compare(args) -> int:
                            methods=tuple(args.methods) if args.methods else None, data=args.data, workers=args.workers)
     items, runs, seconds, family = run_compare(config, progress=not args.quiet)
     print(format_compare(config, items, runs, seconds, family))
+    _save_record(args, "compare", compare_headline(config, items, runs), compare_report(config, runs))
     return 0
 
 
@@ -71,23 +88,37 @@ def _generate(args) -> int:
 
 def _synthbench(args) -> int:
     from .synthetic_throughput import (TRAINING_STREAMS, format_stage_times, format_synthetic_report, run_stage_times,
-                                       run_synthetic_throughput)
+                                       run_synthetic_throughput, synthetic_headline)
 
-    print(format_synthetic_report(run_synthetic_throughput(test_pairs=args.test_pairs, train_pairs=args.train_pairs,
-                                                           train_presets=tuple(args.streams or TRAINING_STREAMS),
-                                                           workers=args.workers,
-                                                           seed=args.seed)))
+    report = run_synthetic_throughput(test_pairs=args.test_pairs, train_pairs=args.train_pairs,
+                                      train_presets=tuple(args.streams or TRAINING_STREAMS), workers=args.workers,
+                                      seed=args.seed)
+    print(format_synthetic_report(report))
+    stages = {}
     for preset in (args.stages or ["mp3d-train"]) if args.stages is not None else ():
-        print(format_stage_times(preset, run_stage_times(preset, pairs=args.stage_pairs, seed=args.seed)))
+        stages[preset] = run_stage_times(preset, pairs=args.stage_pairs, seed=args.seed)
+        print(format_stage_times(preset, stages[preset]))
+    _save_record(args, "synthbench", synthetic_headline(report), {"throughput": report, "stages": stages})
     return 0
 
 
 def _learnbench(args) -> int:
-    from .learned_throughput import format_learned_report, run_learned_throughput
+    import dataclasses
 
-    print(format_learned_report(run_learned_throughput(pairs=args.pairs, matches=args.matches, spread=args.spread,
-                                                       loop_pairs=args.loop_pairs, repeats=args.repeats,
-                                                       threads=args.threads, seed=args.seed)))
+    from .learned_throughput import format_learned_report, learned_headline, run_learned_throughput
+
+    report = run_learned_throughput(pairs=args.pairs, matches=args.matches, spread=args.spread,
+                                    loop_pairs=args.loop_pairs, repeats=args.repeats, threads=args.threads, seed=args.seed)
+    print(format_learned_report(report))
+    _save_record(args, "learnbench", learned_headline(report), dataclasses.asdict(report))
+    return 0
+
+
+def _results(args) -> int:
+    from .results import README, RESULTS_DIR, RESULTS_MD, update_results
+
+    update_results(args.dir or RESULTS_DIR, args.out or RESULTS_MD, None if args.dir else README)
+    print(f"wrote {args.out or RESULTS_MD}" + ("" if args.dir else f" and the results block of {README}"))
     return 0
 
 
@@ -140,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--methods", nargs="+", help="refiner names (default: all registered)")
     cmp_.add_argument("--workers", type=_positive_int, default=1, help="processes generating the set")
     cmp_.add_argument("--quiet", action="store_true", help="no progress lines")
+    cmp_.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     cmp_.set_defaults(func=_compare)
 
     gen = sub.add_parser("generate", help="generate a synthetic pair set (npz) and report its statistics")
@@ -166,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also split these presets' time per pair into stages (default with no name: mp3d-train)")
     sb.add_argument("--stage-pairs", type=_positive_int, default=512,
                     help="pairs timed by stage (whole rooms of 16 and 32 pairs)")
+    sb.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     sb.set_defaults(func=_synthbench)
 
     lb = sub.add_parser("learnbench", help="inference throughput of the paper-size NOPE-SAC pose head (pairs/s, GFLOP/s vs torch matmul)")
@@ -176,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--repeats", type=_positive_int, default=3, help="timed rounds after a warm-up (median)")
     lb.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
     lb.add_argument("--seed", type=int, default=0)
+    lb.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     lb.set_defaults(func=_learnbench)
 
     tu = sub.add_parser("tune", help="grid-search the analytic refiners' noise-level options on a training preset")
@@ -203,8 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     mb.add_argument("--planes", type=_positive_int, default=8)
     mb.add_argument("--repeats", type=_positive_int, default=7)
     mb.add_argument("--seed", type=int, default=0)
-    mb.add_argument("--json", help="also write the report to this JSON file")
+    mb.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     mb.set_defaults(func=_microbench)
+
+    rs = sub.add_parser("results", help="regenerate bench/RESULTS.md from the benchmark records in bench/results/")
+    rs.add_argument("--dir", help="folder of records (default: bench/results)")
+    rs.add_argument("--out", help="markdown file to write (default: bench/RESULTS.md)")
+    rs.set_defaults(func=_results)
     return parser
 
 
@@ -224,7 +263,9 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    args.argv = argv
     try:
+        _check_json(args)
         return args.func(args)
     except ValueError as exc:
         print(f"planegeom: error: {exc}", file=sys.stderr)

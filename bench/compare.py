@@ -24,7 +24,7 @@ import planegeom.synth
 from .paper import SECTIONS, paper_pose_rows
 
 __all__ = ["CompareConfig", "MethodRun", "Case", "RANDOM_PROBLEMS", "run_compare", "format_compare",
-           "render_extra_missing"]
+           "compare_headline", "compare_report", "render_extra_missing"]
 
 
 @dataclass(frozen=True)
@@ -168,6 +168,34 @@ def _side_by_side(runs: dict) -> str | None:
             f"{np.mean(exact.rot_err_deg):.2f} deg; translation median {np.median(fast.trans_err_m[:n]):.3f} vs "
             f"{np.median(exact.trans_err_m):.3f} m, mean {np.mean(fast.trans_err_m[:n]):.3f} vs "
             f"{np.mean(exact.trans_err_m):.3f} m")
+
+
+def compare_headline(config: CompareConfig, items, runs) -> dict[str, str]:
+    """The results-record headline: the set, the initial pose, and the best translation and rotation medians."""
+    done = [r for r in runs if r.summary is not None]
+    out = {"pairs": str(len(items))}
+    if not done:
+        return out
+    init = next((r for r in done if r.name == "initial"), None)
+    if init is not None:
+        out["initial"] = f"{init.summary.trans_median_m:.2f} m / {init.summary.rot_median_deg:.2f} deg"
+    bt = min(done, key=lambda r: r.summary.trans_median_m)
+    br = min(done, key=lambda r: r.summary.rot_median_deg)
+    out["best translation median"] = f"{bt.summary.trans_median_m:.2f} m ({bt.name})"
+    out["best rotation median"] = f"{br.summary.rot_median_deg:.2f} deg ({br.name})"
+    return out
+
+
+def compare_report(config: CompareConfig, runs) -> dict:
+    """The full report of a comparison: the config and, per refiner, its summary, note, statuses and
+    per-pair errors."""
+    import dataclasses
+
+    return {"config": dataclasses.asdict(config),
+            "methods": {r.name: {"summary": None if r.summary is None else dataclasses.asdict(r.summary),
+                                 "note": r.note, "statuses": r.statuses, "median_ms": r.median_ms,
+                                 "rot_err_deg": r.rot_err_deg.tolist(), "trans_err_m": r.trans_err_m.tolist()}
+                        for r in runs}}
 
 
 def format_compare(config: CompareConfig, items, runs, set_seconds: float, family: str | None = None) -> str:

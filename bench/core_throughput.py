@@ -24,7 +24,7 @@ import numpy as np
 import planegeom as pg
 import planegeom.synth
 
-__all__ = ["run_core_throughput", "format_report", "TARGETS"]
+__all__ = ["run_core_throughput", "format_report", "headline", "TARGETS"]
 
 #: Targets of the foundation issue, pairs per second on one core.
 TARGETS = {"oneplane pipeline (each fusion)": 200_000, "closed form (rotation + translation)": 100_000}
@@ -130,6 +130,17 @@ def run_core_throughput(pairs: int = 10_000, planes: int = 8, repeats: int = 7, 
     }
 
 
+def _slowest(stages: dict, kind: str) -> float:
+    return min(r["pairs_per_s"] for k, r in stages.items() if k.startswith("pipeline") and kind in k)
+
+
+def headline(report: dict) -> dict[str, str]:
+    """The results-record headline: the slowest one-plane pipeline and the closed form, pairs/s on one core."""
+    stages = report["stages"]
+    return {"slowest one-plane pipeline": f"{_slowest(stages, 'oneplane_ransac'):,.0f} pairs/s",
+            "closed form": f"{stages['closed form (rotation + translation)']['pairs_per_s']:,.0f} pairs/s"}
+
+
 def format_report(report: dict) -> str:
     stages = report["stages"]
     width = max(len(k) for k in stages)
@@ -140,8 +151,7 @@ def format_report(report: dict) -> str:
         lines.append(f"{name.ljust(width)} | {1e3 * r['seconds']:9.2f} | {r['pairs_per_s']:11,.0f} | "
                      f"{r['best_pairs_per_s']:12,.0f}")
     lines.append("-" * (width + 41))
-    pipeline = min(r["pairs_per_s"] for k, r in stages.items() if k.startswith("pipeline") and "oneplane_ransac" in k)
-    chained = min(r["pairs_per_s"] for k, r in stages.items() if k.startswith("pipeline") and "chained" in k)
+    pipeline, chained = _slowest(stages, "oneplane_ransac"), _slowest(stages, "chained")
     closed = stages["closed form (rotation + translation)"]["pairs_per_s"]
     for label, value, target in (("slowest one-plane pipeline (warp_planes + oneplane_ransac)", pipeline,
                                   TARGETS["oneplane pipeline (each fusion)"]),

@@ -39,7 +39,7 @@ from planegeom.synth import RandomPairsConfig, random_pairs
 from .core_throughput import _times
 
 __all__ = ["TARGET_MATMUL_SHARE", "OFFICIAL_ROWS", "LearnedThroughputReport", "head_flops",
-           "run_learned_throughput", "format_learned_report"]
+           "learned_headline", "run_learned_throughput", "format_learned_report"]
 
 #: the issue's target: batched head GFLOP/s at least this share of the matmul reference
 TARGET_MATMUL_SHARE = 0.5
@@ -204,6 +204,13 @@ def run_learned_throughput(*, pairs: int = 512, matches: int = 8, spread: int = 
         valid_loop_s=times["valid"][0],
         valid_loop_flops=sum(head_flops(head, counts[b:b + 1])["total"] for b in range(loop_pairs)),
         matmul_rows=rows, matmul_s=times["matmul"][0], torch_version=torch.__version__)
+
+
+def learned_headline(r: LearnedThroughputReport) -> dict[str, str]:
+    """The results-record headline: the batched head and the official per-pair loop."""
+    return {"batched head": f"{r.pairs / r.batched_s:.0f} pairs/s, {r.batched_gflops:.0f} GFLOP/s "
+                            f"({r.matmul_share:.0%} of matmul)",
+            "official per-pair loop": f"{r.loop_pairs / r.padded_loop_s:.0f} pairs/s"}
 
 
 def format_learned_report(r: LearnedThroughputReport) -> str:

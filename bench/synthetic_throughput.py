@@ -24,7 +24,8 @@ from planegeom.synth import generate, stream
 
 from .core_throughput import _pin_one_core
 
-__all__ = ["TARGETS", "TRAINING_STREAMS", "run_synthetic_throughput", "format_synthetic_report", "run_stage_times", "format_stage_times"]
+__all__ = ["TARGETS", "TRAINING_STREAMS", "run_synthetic_throughput", "format_synthetic_report", "synthetic_headline",
+           "run_stage_times", "format_stage_times"]
 
 TARGETS = {"test set, one core (pairs/s)": 1000 / 60, "training stream (pairs/s)": 500}
 TRAINING_STREAMS = ("mp3d-train", "mp3d-realistic-train", "scannet-train", "scannet-realistic-train")
@@ -99,6 +100,15 @@ def _one_core():
     finally:
         if affinity is not None:
             os.sched_setaffinity(0, affinity)
+
+
+def synthetic_headline(report: dict) -> dict[str, str]:
+    """The results-record headline: the test set on one core and each parallel stream, in pairs/s."""
+    out = {}
+    for key, value in report.items():
+        if key.endswith("(pairs/s)") and ("workers" in key or key.startswith("test set")):
+            out[key.replace(" (pairs/s)", "")] = f"{value:.0f} pairs/s"
+    return out
 
 
 def format_synthetic_report(report: dict) -> str:

@@ -4,7 +4,7 @@ For each refiner family a small grid of its noise-level options runs on ``pairs`
 training preset (by default ``mp3d-realistic-train``, seed 1); the score of a setting is the sum of
 its rotation and translation medians, each divided by the initial pose's, and the best setting of
 each refiner is printed. The refiners' defaults in ``planegeom/refiners`` were set from this
-command's output (``planegeom tune``; the README gives the numbers).
+command's output (each option's docstring names it).
 """
 
 from __future__ import annotations

@@ -41,12 +41,10 @@ class NumeRef1Options(NumeRef2Options):
     at its view-1 depth, (z1 / f)^2 |e|^2, and the keypoints share a total weight of M (the number of
     correspondences, each of which has weight 1 in the plane term), so with pixel_weight 1 all
     keypoints together count as much as all plane residuals; every keypoint has the same share (a
-    plane with a few, less precise matches does not count as much as one with hundreds). The default
-    100 reflects that keypoint matches locate a pose far more precisely than detected planes (on
-    box-room pairs with 0-5 degree / 0-10 cm plane noise, 100 gave 3-9x smaller rotation errors than 1,
-    and larger weights little more); not yet tuned on training presets (the ``nume-ref-2`` refiner's
-    tuned plane and prior settings, 0.4 m and 3 per radian, pull exact keypoint solutions towards the
-    initial rotation, so Nume-Ref-I keeps the function defaults 0.1 m and 1 per radian).
+    plane with a few, less precise matches does not count as much as one with hundreds). Defaults 2 px
+    and 100 (keypoint matches locate a pose far more precisely than detected planes), set on box-room
+    pairs with 0-5° / 0-10 cm plane noise, not tuned on training presets; the plane and prior terms keep
+    the function defaults (the ``nume-ref-2`` refiner's tuned ones pull keypoint solutions towards R0).
     """
 
     pixel_huber_px: float = 2.0

@@ -48,7 +48,7 @@ class NumeRef2Options:
     for the prior); rot_prior_weight: weight of the rotation prior (per radian; 0 disables it);
     rank_tol: translation directions whose singular value is below rank_tol * sigma_max of the warped
     normals keep the initial translation; max_nfev: evaluation cap of ``least_squares``; ftol, xtol, gtol: its tolerances (scipy's defaults).
-    The loss scale and prior weight are not yet tuned on training presets.
+    Function defaults; the ``nume-ref-2`` refiner's are tuned (``NumeRef2RefinerOptions``).
     """
 
     huber_delta_m: float = 0.1

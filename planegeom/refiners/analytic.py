@@ -95,9 +95,8 @@ class UprightClosedFormRefiner(ClosedFormRefiner):
 
 @dataclass(frozen=True)
 class Ransac3plOptions(RansacOptions):
-    """``RansacOptions`` with the refiner's inlier thresholds, chosen by ``planegeom tune`` on 300 pairs
-    of ``mp3d-realistic-train`` (seed 1): 45° and 0.8 m (8.12°, 0.722 m there, against 8.12°, 0.855 m
-    at 20° and 0.8 m, the choice on the streams before data version 2)."""
+    """``RansacOptions`` with the refiner's inlier thresholds, 45° and 0.8 m: chosen by ``planegeom tune``
+    on 300 pairs of ``mp3d-realistic-train`` (seed 1)."""
 
     angle_threshold_deg: float = 45.0
     offset_threshold_m: float = 0.8
@@ -105,8 +104,8 @@ class Ransac3plOptions(RansacOptions):
 
 @dataclass(frozen=True)
 class Ransac2plOptions(Ransac3plOptions):
-    """``Ransac3plOptions`` with minimal sets of two correspondences; its thresholds, chosen by the same
-    command, are 20° and 0.3 m (9.26°, 0.735 m there)."""
+    """``Ransac3plOptions`` with minimal sets of two correspondences; thresholds 20° and 0.3 m, chosen by
+    the same command."""
 
     sample_size: int = 2
     angle_threshold_deg: float = 20.0
@@ -152,11 +151,9 @@ class Ransac2plRefiner(_RansacRefiner):
 class OnePlaneRefinerOptions:
     """Scorer widths of the analytic one-plane refiners (see ``SoftInlierScorer``): rot_scale in
     unit-normal distance, trans_scale in metres, temperature of the score softmax (Avg and Min-Cost
-    ignore the scorer). Defaults chosen by ``planegeom tune`` on 300 pairs of ``mp3d-realistic-train``
-    (seed 1) for the Soft fusion: 0.2, 0.5 m, 1.0 (7.82°, 0.689 m there). On the streams of data version
-    2 the command prefers 0.8, 0.5 m, 2.0 by a hair (7.90°, 0.662 m); these stay, as that wider scorer
-    loses most of the Soft fusion's rotation gain on random pairs with 40 % outliers (median 8.5° from
-    11.5° initial, against 4.1° with these; ``test_refiners_improve_noisy_rotations``). Max-Score has
+    ignore the scorer). Defaults 0.2, 0.5 m and 1.0: chosen by ``planegeom tune`` on 300 pairs of
+    ``mp3d-realistic-train`` (seed 1) for the Soft fusion, where a wider scorer scored alike but lost most
+    of the rotation gain on random pairs with 40 % outliers. Max-Score has
     its own (``MaxScoreRefinerOptions``)."""
 
     rot_scale: float = 0.2
@@ -171,8 +168,8 @@ class OnePlaneRefinerOptions:
 
 @dataclass(frozen=True)
 class MaxScoreRefinerOptions(OnePlaneRefinerOptions):
-    """``OnePlaneRefinerOptions`` tuned for the Max-Score fusion (same command): 0.4 and 0.25 m (8.95°,
-    0.724 m there; the temperature does not matter to a maximum)."""
+    """``OnePlaneRefinerOptions`` for the Max-Score fusion, 0.4 and 0.25 m: chosen by the same command
+    (the temperature does not matter to a maximum)."""
 
     rot_scale: float = 0.4
     trans_scale: float = 0.25

@@ -16,9 +16,8 @@ _STATUS = {-1: "no-matches", 0: "max-evaluations", 1: "ok", 2: "ok", 3: "ok", 4:
 
 @dataclass(frozen=True)
 class NumeRef2RefinerOptions(NumeRef2Options):
-    """``NumeRef2Options`` with the refiner's defaults, chosen by ``planegeom tune`` on 300 pairs of
-    ``mp3d-realistic-train`` (seed 1): Huber scale 0.2 m, rotation-prior weight 3 per radian
-    (8.20°, 0.990 m there, against 8.72°, 1.065 m at 0.8 m and 1, the choice before data version 2)."""
+    """``NumeRef2Options`` with the refiner's defaults, Huber scale 0.2 m and rotation-prior weight 3 per
+    radian: chosen by ``planegeom tune`` on 300 pairs of ``mp3d-realistic-train`` (seed 1)."""
 
     huber_delta_m: float = 0.2
     rot_prior_weight: float = 3.0

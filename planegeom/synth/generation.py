@@ -57,9 +57,8 @@ def generate_pair(preset: SyntheticPreset, seed: int, index: int, *, cache: _Roo
 
 def _init_worker() -> None:
     """Set up a worker of a parallel run, one process per CPU: one thread for ray casting and for BLAS
-    (OpenBLAS otherwise runs the large products of RGB shading on a thread per CPU in every worker: a
-    40-pair RGB set took 19 to 21 s with 2 workers against 12 to 15 s serially, and 9 to 11 s with
-    this)."""
+    (OpenBLAS would run the large products of RGB shading on a thread per CPU in every worker, which
+    made parallel RGB sets slower than serial ones)."""
     from threadpoolctl import threadpool_limits
 
     render.ray_threads = 1

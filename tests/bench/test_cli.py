@@ -55,8 +55,10 @@ def test_microbench_small(tmp_path, capsys):
     assert cli.main(["microbench", "--pairs", "200", "--planes", "4", "--repeats", "1", "--json", str(path)]) == 0
     out = capsys.readouterr().out
     assert "pairs/s" in out and "closed form" in out
-    report = json.loads(path.read_text())
+    report = json.loads(path.read_text())["report"]   # the results record holds the full report
     assert report["pairs"] == 200 and all(r["pairs_per_s"] > 0 for r in report["stages"].values())
+
+
 
 
 @pytest.mark.parametrize("argv", [["demo", "--pairs", "0"], ["demo", "--planes", "x"], ["microbench", "--repeats", "-1"]])

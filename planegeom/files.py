@@ -1,0 +1,64 @@
+"""Writing files safely: every file the project writes goes through ``atomic_write``.
+
+A file is written to a temporary file beside its target and renamed over it only when complete, so an
+interrupted write (a kill, a full disk, an exception) leaves the old file, or nothing, never a partial
+file that looks complete. ``check_output_path`` finds a bad output path before any work starts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["atomic_write", "check_output_path", "write_text"]
+
+
+def check_output_path(path, name: str = "out", *, suffix: str | None = None) -> Path:
+    """``path`` as a ``Path`` after checking that a file can be written there: its folder exists and is
+    writable, and it is not a folder itself; with ``suffix`` (e.g. ".npz") it must end with it (nothing
+    is appended silently). Raises ValueError naming ``name`` and what to do."""
+    if path is None or str(path) == "":
+        raise ValueError(f"{name}: expected a file path, got {path!r}")
+    p = Path(os.fspath(path))
+    if p.is_dir():
+        raise ValueError(f"{name}: {str(p)!r} is a folder; give a file path")
+    if suffix is not None and p.suffix != suffix:
+        raise ValueError(f"{name}: expected a file name ending in {suffix}, got {str(p)!r}")
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise ValueError(f"{name}: the folder {str(folder)!r} does not exist; create it first")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"{name}: the folder {str(folder)!r} is not writable")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ValueError(f"{name}: {str(p)!r} exists and is not writable")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "wb", *, name: str = "out", encoding: str | None = None):
+    """Open a temporary file beside ``path`` for writing (``mode`` "wb" or "w"); on a normal exit it is
+    flushed to disk and renamed to ``path`` (replacing any old file), on an exception it is removed and
+    ``path`` is left as it was."""
+    if mode not in ("w", "wb"):
+        raise ValueError(f"mode: expected 'w' or 'wb', got {mode!r}")
+    p = check_output_path(path, name)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent if str(p.parent) else ".")
+    try:
+        with os.fdopen(fd, mode, encoding=encoding if mode == "w" else None) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path, text: str, *, name: str = "out") -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+    with atomic_write(path, "w", name=name, encoding="utf-8") as f:
+        f.write(text)
+    return Path(os.fspath(path))
