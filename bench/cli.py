@@ -112,6 +112,14 @@ def _train(args) -> int:
     return 0
 
 
+def _reconstruct(args) -> int:
+    from .reconstruct import run_reconstruct
+
+    print(run_reconstruct(args.data, args.method, args.out, pair=args.pair, pairs=args.pairs,
+                          pose_check=not args.no_pose_check))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planegeom", description=planegeom.__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"planegeom {planegeom.__version__}")
@@ -205,6 +213,17 @@ def build_parser() -> argparse.ArgumentParser:
     mb.add_argument("--seed", type=int, default=0)
     mb.add_argument("--json", help="also write the report to this JSON file")
     mb.set_defaults(func=_microbench)
+    rc = sub.add_parser("reconstruct", help="the planar 3D scene of a synthetic pair: export (PLY, GLB, PNG) and the "
+                        "paper's plane AP and matching metrics")
+    rc.add_argument("--data", required=True, help="a pair set written by planegeom generate --out")
+    which = rc.add_mutually_exclusive_group(required=True)
+    which.add_argument("--pair", type=int, help="index of the pair to reconstruct and export")
+    which.add_argument("--pairs", type=_positive_int, help="score the first N pairs, metrics pooled (no export)")
+    rc.add_argument("--method", default="gt", help="a refiner name (planegeom.refiners.names()) or 'gt' for the GT pose")
+    rc.add_argument("--out", help="output directory (scene.ply, scene.glb, scene.png, metrics.json)")
+    rc.add_argument("--no-pose-check", action="store_true",
+                    help="merge every candidate match, not only those the pose agrees with (NOPE-SAC's filter)")
+    rc.set_defaults(func=_reconstruct)
     return parser
 
 
