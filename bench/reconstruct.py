@@ -133,7 +133,7 @@ def format_ap_table(ap: dict[str, float]) -> str:
 def _matching_line(m: MatchingCounts) -> str:
     pct = lambda x: "-" if x != x else f"{100 * x:.1f} %"
     return (f"matching: precision {pct(m.precision)}, recall {pct(m.recall)}, F {pct(m.f_score)} "
-            f"({m.correct} correct of {m.predicted} merged, {m.actual} GT correspondences)")
+            f"({m.true_positives} correct of {m.predicted} merged, {m.actual} GT correspondences)")
 
 
 def _out_dir(out) -> Path:

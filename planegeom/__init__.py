@@ -65,7 +65,7 @@ from .rotations import (
     rotation_between,
     rotation_mean,
 )
-from . import refiners, validate
+from . import metrics_matching, metrics_planes, reconstruct, refiners, validate
 from .templates import PoseTemplates, load_templates
 from .solvers import (
     PlanePoseFit,
@@ -81,6 +81,9 @@ from .solvers import (
 __all__ = [
     "__version__",
     "refiners",
+    "reconstruct",
+    "metrics_planes",
+    "metrics_matching",
     "PoseTemplates",
     "load_templates",
     "MP3D_IMAGE_SIZE",

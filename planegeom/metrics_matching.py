@@ -29,28 +29,30 @@ IPAA_LEVELS = tuple(range(0, 101, 10))
 
 @dataclass(frozen=True)
 class MatchingCounts:
-    """Correct predicted pairs, predicted pairs and GT correspondences of one pair or pooled (``a + b``).
+    """Counts of one pair or pooled over pairs (``a + b``): true_positives (correct predicted pairs),
+    predicted (predicted pairs) and actual (the correspondences the recall is relative to).
 
-    precision = correct / predicted and recall = correct / actual are NaN when their denominator is 0
-    (no prediction, no GT correspondence); f_score = 2PR / (P + R), NaN when P + R is 0 or undefined.
+    precision = TP / predicted and recall = TP / actual are NaN when their denominator is 0 (no
+    prediction, no correspondence); f_score = 2PR / (P + R), NaN when P + R is 0 or undefined.
     """
 
-    correct: int
+    true_positives: int
     predicted: int
     actual: int
 
     def __add__(self, other: MatchingCounts) -> MatchingCounts:
         if not isinstance(other, MatchingCounts):
             return NotImplemented
-        return MatchingCounts(self.correct + other.correct, self.predicted + other.predicted, self.actual + other.actual)
+        return MatchingCounts(self.true_positives + other.true_positives, self.predicted + other.predicted,
+                              self.actual + other.actual)
 
     @property
     def precision(self) -> float:
-        return self.correct / self.predicted if self.predicted else float("nan")
+        return self.true_positives / self.predicted if self.predicted else float("nan")
 
     @property
     def recall(self) -> float:
-        return self.correct / self.actual if self.actual else float("nan")
+        return self.true_positives / self.actual if self.actual else float("nan")
 
     @property
     def f_score(self) -> float:
@@ -60,7 +62,7 @@ class MatchingCounts:
     def as_dict(self) -> dict[str, float]:
         """Percentages keyed as the columns of ``tab:matching_compare`` in ``tables.json``, plus the counts."""
         return {"precision_pct": 100.0 * self.precision, "recall_pct": 100.0 * self.recall,
-                "f_score_pct": 100.0 * self.f_score, "correct": self.correct, "predicted": self.predicted,
+                "f_score_pct": 100.0 * self.f_score, "true_positives": self.true_positives, "predicted": self.predicted,
                 "actual": self.actual}
 
 

@@ -17,7 +17,7 @@ def test_predictions_on_the_gt_planes_are_correct_exactly_when_they_are_gt_pairs
     eye = np.eye(3)
     gt = np.array([[0, 0], [1, 2]])
     c = matching_counts(np.array([[0, 0], [1, 2], [2, 1]]), gt, eye, eye)
-    assert (c.correct, c.predicted, c.actual) == (2, 3, 2)
+    assert (c.true_positives, c.predicted, c.actual) == (2, 3, 2)
     assert c.precision == pytest.approx(2 / 3) and c.recall == 1.0 and c.f_score == pytest.approx(0.8)
 
 
@@ -27,7 +27,7 @@ def test_the_iou_rule_maps_each_prediction_to_its_best_gt_plane():
     iou2 = np.array([[0.9]])
     gt = np.array([[1, 0], [0, 0]])
     c = matching_counts(np.array([[0, 0], [1, 0]]), gt, iou1, iou2)
-    assert c.correct == 1        # (0, 0) -> GT (1, 0); (1, 0) has no GT plane in view 1
+    assert c.true_positives == 1        # (0, 0) -> GT (1, 0); (1, 0) has no GT plane in view 1
     assert best_gt_planes(iou1).tolist() == [1, -1]
     assert best_gt_planes(np.array([[0.5, 0.5]])).tolist() == [0]           # first on ties, >= 0.5
     assert best_gt_planes(np.zeros((2, 0))).tolist() == [-1, -1]
@@ -36,7 +36,7 @@ def test_the_iou_rule_maps_each_prediction_to_its_best_gt_plane():
 def test_two_predictions_on_one_gt_pair_count_twice_as_the_official_code():
     iou = np.array([[1.0], [0.8]])
     c = matching_counts(np.array([[0, 0], [1, 0]]), np.array([[0, 0]]), iou, np.array([[1.0]]))
-    assert (c.correct, c.predicted, c.actual) == (2, 2, 1) and c.recall == 2.0
+    assert (c.true_positives, c.predicted, c.actual) == (2, 2, 1) and c.recall == 2.0
 
 
 def test_counts_pool_over_pairs():

@@ -21,6 +21,7 @@ import numpy as np
 
 from ... import validate
 from ...matching import geometric_affinity, mutual_matches, sinkhorn
+from ...metrics_matching import MatchingCounts as MatchQuality   # one counts type with the core's metric
 from ...planes import PlaneSet
 from ...pose import Pose
 from . import _knobs
@@ -309,36 +310,6 @@ class SinkhornMatcher:
         ij = np.stack([i, j], axis=1).astype(np.int64, copy=False)
         return [validate.unchecked(CandidateMatches, matches=ij[lo:hi], scores=scores[lo:hi])
                 for lo, hi in zip(bounds[:-1], bounds[1:])]
-
-
-@dataclass(frozen=True)
-class MatchQuality:
-    """Counts of one pair or pooled over pairs (``a + b``): true_positives, predicted, actual (the
-    number of true correspondences the recall is relative to). precision = TP / predicted and recall =
-    TP / actual are NaN when their denominator is 0; f_score = 2PR / (P + R)."""
-
-    true_positives: int
-    predicted: int
-    actual: int
-
-    def __add__(self, other: MatchQuality) -> MatchQuality:
-        if not isinstance(other, MatchQuality):
-            return NotImplemented
-        return MatchQuality(self.true_positives + other.true_positives, self.predicted + other.predicted,
-                            self.actual + other.actual)
-
-    @property
-    def precision(self) -> float:
-        return self.true_positives / self.predicted if self.predicted else float("nan")
-
-    @property
-    def recall(self) -> float:
-        return self.true_positives / self.actual if self.actual else float("nan")
-
-    @property
-    def f_score(self) -> float:
-        p, r = self.precision, self.recall
-        return 2 * p * r / (p + r) if p + r > 0 else float("nan")
 
 
 def match_quality(matches, truth, *, num_true: int | None = None) -> MatchQuality:
