@@ -83,8 +83,8 @@ def scene_mesh(scene: PlanarScene, *, colour: str = "auto", cell: int | None = N
     if colour == "auto":
         colour = "image" if all(img is not None for img in scene.images) else "plane"
     if colour == "image":
-        for v, (img, planes) in enumerate(zip(scene.images, (scene.planes1, scene.planes2)), start=1):
-            if img is None and planes.masks is not None:
+        for v, img in enumerate(scene.images, start=1):
+            if img is None and np.any(scene.sources[:, v - 1] >= 0):
                 raise ValueError(f"colour: 'image' needs the images of both views; view {v} has none")
     if cell is not None:
         cell = validate.integer(cell, "cell", minimum=1)
@@ -101,7 +101,7 @@ def scene_mesh(scene: PlanarScene, *, colour: str = "auto", cell: int | None = N
                 part = _mask_quads(scene, k, view, planes.masks[src], cell, colour, palette[k])
                 from_mask |= part is not None
             else:
-                part = _splats(scene, k, view, src, palette[k])
+                part = _splats(scene, k, view, colour, palette[k])
             if part is not None:
                 got.append(part)
         if not got:
@@ -166,23 +166,24 @@ def _mask_quads(scene: PlanarScene, k: int, view: int, mask: np.ndarray, cell, c
     return world, tris, colours, np.tile(towards_camera, (len(used), 1))
 
 
-def _splats(scene: PlanarScene, k: int, view: int, src: int, rgb):
-    """Square splats (side ``SPLAT_M``) on scene plane k at the view's 3D points of plane src, or None."""
-    pts = scene.points1 if view == 1 else scene.points2
-    if pts is None or pts[src] is None or len(pts[src]) == 0:
+def _splats(scene: PlanarScene, k: int, view: int, colour: str, rgb):
+    """Square splats (side ``SPLAT_M``) on scene plane k at the view's 3D points (its extent), or None."""
+    ext = scene.extent(k)
+    sel = ext.views == view
+    if not sel.any():
         return None
-    n, d = scene.normals[k], scene.offsets[k]
-    world = scene.cameras[view - 1].apply(pts[src])
-    on_plane = world - (world @ n - d)[:, None] * n
+    n = scene.normals[k]
     e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
-    h = SPLAT_M / 2
-    offsets = np.array([-e1 - e2, e1 - e2, -e1 + e2, e1 + e2]) * h
-    V = (on_plane[:, None, :] + offsets[None]).reshape(-1, 3)
-    base = 4 * np.arange(len(on_plane))[:, None]
+    corners = np.array([-e1 - e2, e1 - e2, -e1 + e2, e1 + e2]) * (SPLAT_M / 2)
+    V = (ext.points[sel][:, None, :] + corners[None]).reshape(-1, 3)
+    base = 4 * np.arange(int(sel.sum()))[:, None]
     T = np.concatenate([base + [0, 2, 1], base + [1, 2, 3]])
-    colours = np.tile(np.asarray(rgb, np.uint8), (len(V), 1))
+    if colour == "image":
+        colours = np.repeat(ext.colours[sel], 4, axis=0)
+    else:
+        colours = np.tile(np.asarray(rgb, np.uint8), (len(V), 1))
     return V, T, colours, np.tile(-n, (len(V), 1))
 
 

@@ -36,8 +36,9 @@ class PlaneExtent:
     """The 3D extent of one scene plane: its mask pixels lifted onto it.
 
     points: (N, 3) scene-frame points (metres) on the plane; views: (N,) 1 or 2, the camera each came
-    from; pixels: (N, 2) their (u, v) in that view's mask (pixel centres); colours: (N, 3) uint8 RGB
-    sampled from that view's image, or None without images; dropped: mask pixels whose ray does not
+    from; pixels: (N, 2) their (u, v) in that view's mask (pixel centres), or for given 3D points their
+    projection in the image K describes; colours: (N, 3) uint8 RGB sampled from that view's image at
+    those pixels, or None where a view has no image; dropped: mask pixels whose ray does not
     meet the plane in front of the camera within ``MAX_DEPTH_M``; from_points: True when the extent is
     the caller's 3D points (a view without masks) projected onto the plane instead of lifted pixels.
     """
@@ -54,7 +55,8 @@ class PlaneExtent:
 class PlanarScene:
     """A planar scene merged from two views, in camera 2's frame (module docstring).
 
-    normals (P, 3) unit, offsets (P,) metres (>= ``MIN_OFFSET_M``), scores (P,): the scene's planes;
+    normals (P, 3) unit, offsets (P,) metres (>= 0; ``reconstruct`` clips them to ``MIN_OFFSET_M``),
+    scores (P,): the scene's planes;
     sources (P, 2) int64: the view-1 and view-2 plane (indices into planes1 / planes2, -1 for none) of
     each, in the official order (view-1 planes in no match, view-2 planes in no match, then the merged
     matches row-major); planes1, planes2: the views' planes in their own camera frames (with masks
@@ -62,7 +64,7 @@ class PlanarScene:
     and the identity); K (3, 3) and image_size (W, H): the intrinsics of both views and the size of the
     image K describes (masks and images of other sizes cover its field of view); images: (image1,
     image2), uint8 (H, W) or (H, W, 3) RGB, each may be None; points1, points2: optional per-plane 3D
-    points (N, 3) in each camera's frame, the extent of planes that have no mask; max_depth_m: the
+    points (N, 3) in each camera's frame (z > 0), the extent of planes that have no mask; max_depth_m: the
     depth beyond which lifted points are dropped.
     """
 
@@ -129,6 +131,9 @@ class PlanarScene:
                 raise ValueError(f"{name}: expected one entry per view-{v} plane ({len(ps)}), got {len(pts)}")
             checked = tuple(None if p is None else _frozen(validate.as_float(p, f"{name}[{k}]", trailing=(3,)).reshape(-1, 3))
                             for k, p in enumerate(pts))
+            for k, p in enumerate(checked):
+                if p is not None and np.any(p[:, 2] <= 0):
+                    raise ValueError(f"{name}[{k}]: points must lie in front of camera {v} (z > 0 in its frame)")
             object.__setattr__(self, name, checked)
         depth = validate.finite_scalar(self.max_depth_m, "max_depth_m", positive_only=True)
         for name, value in (("normals", n), ("offsets", d), ("scores", s), ("sources", src.astype(np.int64)), ("K", K)):
@@ -203,10 +208,7 @@ class PlanarScene:
                 dropped += lost
                 parts.append((X, np.full(len(X), view, np.int8), px, colours))
             elif pts is not None and pts[src] is not None:
-                world = self._camera(view).apply(pts[src]) if len(pts[src]) else np.zeros((0, 3))
-                n, d = self.normals[k], self.offsets[k]
-                on_plane = world - (world @ n - d)[:, None] * n
-                parts.append((on_plane, np.full(len(world), view, np.int8), np.full((len(world), 2), np.nan), None))
+                parts.append(self._project_points(k, view, pts[src]))
                 from_points = True
         if not parts:
             return PlaneExtent(np.zeros((0, 3)), np.zeros(0, np.int8), np.zeros((0, 2)), None, 0)
@@ -214,6 +216,18 @@ class PlanarScene:
         return PlaneExtent(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
                            np.concatenate([p[2] for p in parts]),
                            np.concatenate([p[3] for p in parts]) if has_colour else None, dropped, from_points)
+
+    def _project_points(self, k: int, view: int, points: np.ndarray):
+        """Camera-frame points of a view projected orthogonally onto scene plane k (scene frame), with
+        their pixels in the K image and, with an image, its colours there."""
+        world = self._camera(view).apply(points) if len(points) else np.zeros((0, 3))
+        n, d = self.normals[k], self.offsets[k]
+        on_plane = world - (world @ n - d)[:, None] * n
+        uvw = points @ self.K.T                      # z > 0 (checked)
+        px = uvw[:, :2] / uvw[:, 2:]
+        image = self.images[view - 1]
+        colours = None if image is None else sample_image(image, px, self.image_size)
+        return on_plane, np.full(len(world), view, np.int8), px, colours
 
     def _lift_mask(self, k: int, view: int, mask: np.ndarray):
         """Scene-frame points, mask pixels, colours (or None) and the count of pixels that do not lift."""

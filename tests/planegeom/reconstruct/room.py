@@ -69,3 +69,16 @@ def room_pair(yaw_deg: float = 35.0, baseline=(1.0, 0.1, 0.6), mask_size=(160, 1
     matches = np.array([[np.flatnonzero(walls[0] == k)[0], np.flatnonzero(walls[1] == k)[0]] for k in common], np.int64)
     pose = w2.inverse().compose(w1)
     return RoomPair(sets[0], sets[1], walls[0], walls[1], matches.reshape(-1, 2), pose, w1, w2, MP3D_K.copy(), mask_size)
+
+
+def points_on(planes: PlaneSet, count: int) -> list[np.ndarray]:
+    """The first ``count`` mask pixels of each plane lifted onto it (camera frame, z > 0): stand-ins for
+    depth points of planes given without masks."""
+    out = []
+    for n, d, mask in zip(planes.normals, planes.offsets, planes.masks):
+        H, W = mask.shape
+        rows, cols = np.nonzero(mask)
+        px = np.stack([cols[:count], rows[:count], np.ones(min(count, len(rows)))], 1).astype(float)
+        rays = px @ np.linalg.inv(scale_intrinsics(MP3D_K, (W, H))).T
+        out.append(rays * (d / (rays @ n))[:, None])
+    return out

@@ -7,7 +7,7 @@ import pytest
 from planegeom import PlaneSet
 from planegeom.reconstruct import FRUSTUM_COLOURS, ground_truth_scene, plane_colours, reconstruct, scene_mesh
 
-from .room import room_pair
+from .room import points_on, room_pair
 
 o3d = pytest.importorskip("open3d")
 cv2 = pytest.importorskip("cv2")
@@ -82,11 +82,15 @@ def test_image_colours_and_splats(tmp_path):
     mesh = scene_mesh(scene, cameras=False)                       # auto: image colours
     assert {tuple(c) for c in mesh.colours.tolist()} == {(200, 10, 10), (10, 10, 200)}
     bare1 = PlaneSet(room.planes1.normals, room.planes1.offsets)
-    pts = [np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]) + d * n for n, d in zip(bare1.normals, bare1.offsets)]
+    pts = points_on(room.planes1, 2)
     scene = reconstruct(bare1, room.planes2, room.matches, room.pose, room.K, points=(pts, None))
     summary = scene.save(tmp_path / "s.ply", colour="plane")
     lone1 = tuple(int(k) for k in np.flatnonzero(scene.sources[:, 1] < 0))
     assert summary.splatted == lone1 and summary.empty == ()
+    with_images = reconstruct(bare1, room.planes2, room.matches, room.pose, room.K, points=(pts, None), images=images)
+    mesh = scene_mesh(with_images, cameras=False)
+    splat = np.isin(mesh.triangle_plane, lone1)
+    assert {tuple(c) for c in mesh.colours[np.unique(mesh.triangles[splat])].tolist()} == {(200, 10, 10)}
     with pytest.raises(ValueError, match="colour"):
         scene_mesh(reconstruct(room.planes1, room.planes2, room.matches, room.pose, room.K, images=(images[0], None)),
                    colour="image")

@@ -10,7 +10,7 @@ from planegeom import PlaneSet, Pose
 from planegeom.metrics_planes import PAPER_AP_SETTINGS, plane_ap_table, scene_ap_counts
 from planegeom.reconstruct import PlanarScene, ground_truth_scene, reconstruct
 
-from .room import WALL_NORMALS, WALL_OFFSETS, room_pair
+from .room import WALL_NORMALS, WALL_OFFSETS, points_on, room_pair
 
 
 @pytest.fixture(scope="module")
@@ -118,13 +118,15 @@ def test_merged_extent_carries_both_views_and_image_colours(room):
 def test_planes_without_masks_use_given_points(room):
     p1 = PlaneSet(room.planes1.normals, room.planes1.offsets)
     p2 = PlaneSet(room.planes2.normals, room.planes2.offsets)
-    pts1 = [np.array([[0.1, 0.2, 0.0]]) + d * n for n, d in zip(p1.normals, p1.offsets)]
+    pts1 = points_on(room.planes1, 1)
     scene = reconstruct(p1, p2, room.matches, room.pose, room.K, points=(pts1, None))
     for k in range(len(scene)):
         ext = scene.extent(k)
         if scene.sources[k, 0] >= 0:
             assert ext.from_points and len(ext.points) == 1
             assert np.allclose(ext.points @ scene.normals[k], scene.offsets[k])
+            X = pts1[scene.sources[k, 0]] @ room.K.T            # the given point's pixel in the K image
+            assert np.allclose(ext.pixels[0], X[0, :2] / X[0, 2])
         else:
             assert len(ext.points) == 0
 
@@ -149,6 +151,10 @@ def test_scene_checks(room, gt):
         bare = reconstruct(PlaneSet(room.planes1.normals, room.planes1.offsets), room.planes2, room.matches,
                            room.pose, room.K)
         plane_ap_table(bare, gt)
+    bare = PlaneSet(room.planes1.normals, room.planes1.offsets)
+    behind = [np.array([[0.0, 0.0, -1.0]])] * len(bare)
+    with pytest.raises(ValueError, match="in front of camera 1"):
+        reconstruct(bare, room.planes2, room.matches, room.pose, room.K, points=(behind, None))
     with pytest.raises(ValueError, match="images"):
         reconstruct(room.planes1, room.planes2, room.matches, room.pose, room.K, images=(np.zeros((4, 4, 3)), None))
 
