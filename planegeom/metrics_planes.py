@@ -9,7 +9,8 @@ source, a merged pair two). Per pair of scenes (predicted, ground truth):
   ``arccos(clip(|n_p . n_g|))`` in degrees (sign-agnostic); mask IoU, the mean of the per-view mask
   IoUs over the views both entries have (0 when they share none: single entries of different views);
 * a prediction "hits" a GT entry under a setting when IoU >= min_iou, normal error <= max_normal_deg
-  and offset error <= max_offset_m (``>=`` and ``<=`` as the official code);
+  and offset error <= max_offset_m (``>=`` and ``<=`` as the official code; the paper's text says
+  "less than" for the normal and offset);
 * predictions are walked in list order (not by score); each takes the *first* GT entry it hits: a
   true positive if that entry is free, else a false positive (a duplicate), and a false positive when
   it hits none;
@@ -17,7 +18,8 @@ source, a merged pair two). Per pair of scenes (predicted, ground truth):
 
 Over a set, all pairs' detections are pooled, sorted by score descending (the official
 ``argsort(scores)[::-1]``: here a stable ascending sort reversed, so tied scores come last-listed
-first), and the VOC all-point AP is taken: recall TP / npos, precision TP / (TP + FP), precision made
+first; numpy's default sort gives that order up to 16 detections and leaves ties unspecified beyond),
+and the VOC all-point AP is taken: recall TP / npos, precision TP / (TP + FP), precision made
 non-increasing from the right, summed over the recall steps. AP is reported in percent.
 
 The paper's nine columns (``PAPER_AP_SETTINGS``, keyed as ``shared/paper/tables.json``): "all",
