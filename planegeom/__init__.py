@@ -65,7 +65,7 @@ from .rotations import (
     rotation_between,
     rotation_mean,
 )
-from . import metrics_matching, metrics_planes, reconstruct, refiners, validate
+from . import refiners, validate
 from .templates import PoseTemplates, load_templates
 from .solvers import (
     PlanePoseFit,
@@ -166,10 +166,16 @@ _MOVED.update(synthetic="planegeom.synth", observe="planegeom.synth.observe", nu
               NumeRefOptions="planegeom.nume_ref_2.NumeRef2Options", NumeRefResult="planegeom.nume_ref_2.NumeRef2Result")
 
 
+#: Core subpackages and modules imported on first use (not needed to solve poses): name -> module.
+_LAZY = {"synth": "planegeom.synth", "reconstruct": "planegeom.reconstruct",
+         "metrics_planes": "planegeom.metrics_planes", "metrics_matching": "planegeom.metrics_matching"}
+
+
 def __getattr__(name):
-    # PEP 562: the data wing is imported on first use (and its old names warn).
-    if name == "synth":
-        return _importlib.import_module("planegeom.synth")
+    # PEP 562: the data wing, the reconstruction and its metrics are imported on first use (and the
+    # data wing's old names warn).
+    if name in _LAZY:
+        return _importlib.import_module(_LAZY[name])
     if name not in _MOVED:
         raise AttributeError(f"module 'planegeom' has no attribute {name!r}")
     new = _MOVED[name]
