@@ -81,6 +81,9 @@ from .solvers import (
 __all__ = [
     "__version__",
     "refiners",
+    "reconstruct",
+    "metrics_planes",
+    "metrics_matching",
     "PoseTemplates",
     "load_templates",
     "MP3D_IMAGE_SIZE",
@@ -163,10 +166,16 @@ _MOVED.update(synthetic="planegeom.synth", observe="planegeom.synth.observe", nu
               NumeRefOptions="planegeom.nume_ref_2.NumeRef2Options", NumeRefResult="planegeom.nume_ref_2.NumeRef2Result")
 
 
+#: Core subpackages and modules imported on first use (not needed to solve poses): name -> module.
+_LAZY = {"synth": "planegeom.synth", "reconstruct": "planegeom.reconstruct",
+         "metrics_planes": "planegeom.metrics_planes", "metrics_matching": "planegeom.metrics_matching"}
+
+
 def __getattr__(name):
-    # PEP 562: the data wing is imported on first use (and its old names warn).
-    if name == "synth":
-        return _importlib.import_module("planegeom.synth")
+    # PEP 562: the data wing, the reconstruction and its metrics are imported on first use (and the
+    # data wing's old names warn).
+    if name in _LAZY:
+        return _importlib.import_module(_LAZY[name])
     if name not in _MOVED:
         raise AttributeError(f"module 'planegeom' has no attribute {name!r}")
     new = _MOVED[name]

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write", "check_output_path", "write_text"]
+__all__ = ["atomic_write", "atomic_write_path", "check_output_path", "write_text"]
 
 
 def check_output_path(path, name: str = "out", *, suffix: str | None = None) -> Path:
@@ -62,3 +63,22 @@ def write_text(path, text: str, *, name: str = "out") -> Path:
     with atomic_write(path, "w", name=name, encoding="utf-8") as f:
         f.write(text)
     return Path(os.fspath(path))
+
+
+def atomic_write_path(path, write, *, name: str = "out") -> Path:
+    """Run ``write(tmp)`` for a writer that takes a path (Open3D's mesh writers), with ``tmp`` named like
+    ``path`` in a fresh folder beside it, then move every file it made (e.g. an OBJ's ``.mtl``) next to
+    ``path`` by renaming, one file at a time; on an exception nothing is moved."""
+    p = check_output_path(path, name)
+    parent = p.parent if str(p.parent) else Path(".")
+    try:
+        tmpdir = Path(tempfile.mkdtemp(prefix=f".{p.name}.", dir=parent))
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot write in {str(parent)!r} ({exc.strerror})") from None
+    try:
+        write(tmpdir / p.name)
+        for f in sorted(tmpdir.iterdir()):
+            os.replace(f, parent / f.name)
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+    return p

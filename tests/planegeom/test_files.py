@@ -59,3 +59,22 @@ def test_bad_mode():
     with pytest.raises(ValueError, match="mode: expected 'w' or 'wb'"):
         with atomic_write("x", "a"):
             pass
+
+
+def test_a_path_writer_s_files_arrive_together_or_not_at_all(tmp_path):
+    from planegeom.files import atomic_write_path
+
+    def two_files(tmp):
+        tmp.write_text("mesh")
+        tmp.with_suffix(".mtl").write_text("material")
+
+    atomic_write_path(tmp_path / "scene.obj", two_files)
+    assert sorted(os.listdir(tmp_path)) == ["scene.mtl", "scene.obj"]
+
+    def fails(tmp):
+        tmp.write_text("half")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        atomic_write_path(tmp_path / "other.obj", fails)
+    assert sorted(os.listdir(tmp_path)) == ["scene.mtl", "scene.obj"]
