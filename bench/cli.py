@@ -114,6 +114,63 @@ def _learnbench(args) -> int:
     return 0
 
 
+def _reproduce(args) -> int:
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from planegeom.files import write_text
+
+    from .reproduce import (TABLES, ReproduceConfig, baseline_record, check_against, load_baseline, parse_options,
+                            run_reproduce)
+    from .reproduce.report import plot_tables, write_results
+
+    if args.list:
+        print("\n".join(TABLES))
+        return 0
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out: {str(out)!r} is a file; give a folder for the results")
+    out.mkdir(parents=True, exist_ok=True)
+    tables = args.tables
+    config = ReproduceConfig(family=args.family, pairs=args.pairs, seed=args.seed, slow_pairs=args.slow_pairs,
+                             workers=args.workers, cache=None if args.no_cache else str(out / "sets"),
+                             options=parse_options(args.option))
+    baseline = None
+    if args.check:
+        baseline = load_baseline(args.check)
+        base = baseline["config"]
+        tables = tables or base["tables"]
+        config = dataclasses.replace(config, family=base["family"], pairs=base["pairs"], seed=base["seeds"][0],
+                                     slow_pairs=base["slow_pairs"])
+    if args.write_baseline:
+        from planegeom.files import check_output_path
+
+        check_output_path(args.write_baseline, "write_baseline", suffix=".json")
+    seeds = args.seeds or [config.seed]
+    config = dataclasses.replace(config, seed=seeds[0])
+    results, payload = run_reproduce(tables, config, progress=not args.quiet, echo=lambda text: print(text + "\n"))
+    written = write_results(out, payload)
+    if args.plot:
+        written += plot_tables(payload["tables"], out)
+    print("wrote " + ", ".join(written), file=sys.stderr)
+    if args.write_baseline:
+        runs = [payload]
+        for seed in seeds[1:]:
+            runs.append(run_reproduce(tables, dataclasses.replace(config, seed=seed), progress=not args.quiet)[1])
+        meta = {"tables": [r.table for r in results], "family": config.family, "pairs": config.pairs,
+                "seeds": seeds, "slow_pairs": config.slow_pairs}
+        write_text(args.write_baseline, json.dumps(baseline_record(runs, meta), indent=1) + "\n", name="write_baseline")
+        print(f"wrote the baseline {args.write_baseline} (seeds {seeds})", file=sys.stderr)
+    if baseline is not None:
+        problems = check_against(baseline, payload)
+        if problems:
+            print(f"{len(problems)} regressions against {args.check}:\n  " + "\n  ".join(problems))
+            return 1
+        print(f"no regression against {args.check}")
+    return 0
+
+
 def _results(args) -> int:
     from .results import README, RESULTS_DIR, RESULTS_MD, update_results
 
@@ -247,6 +304,27 @@ def build_parser() -> argparse.ArgumentParser:
     mb.add_argument("--seed", type=int, default=0)
     mb.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     mb.set_defaults(func=_microbench)
+
+    rp = sub.add_parser("reproduce", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        help="the paper's tables reproduced on the synthetic benchmark, ours beside the paper's rows")
+    rp.add_argument("tables", nargs="*", metavar="TABLE", help="table labels (default: every pose-related table; --list)")
+    rp.add_argument("--list", action="store_true", help="list the tables and exit")
+    rp.add_argument("--family", choices=("mp3d", "scannet"), default="mp3d", help="the dataset family of the sets")
+    rp.add_argument("--pairs", type=_positive_int, default=200, help="pairs of each synthetic set")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the sets")
+    rp.add_argument("--slow-pairs", type=_positive_int, default=5, help="pairs for the slow SparsePlanes replicas")
+    rp.add_argument("--workers", type=_positive_int, default=1, help="processes generating the sets")
+    rp.add_argument("--option", action="append", metavar="REFINER.OPTION=VALUE",
+                    help="a refiner option, wherever that refiner runs (repeatable)")
+    rp.add_argument("--out", default="results/reproduce", help="folder for results.json, results.csv, PNGs, cached sets")
+    rp.add_argument("--no-cache", action="store_true", help="do not keep the generated sets under OUT/sets")
+    rp.add_argument("--plot", action="store_true", help="also write PNGs (error CDFs, ours against the paper)")
+    rp.add_argument("--check", metavar="BASELINE", help="compare with a baseline (its tables, family, pairs and seed); "
+                    "exit status 1 on a regression beyond its tolerances")
+    rp.add_argument("--write-baseline", metavar="FILE", help="write a baseline of this run (tolerances from --seeds)")
+    rp.add_argument("--seeds", type=int, nargs="+", help="with --write-baseline: the seeds whose spread sets the tolerances")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(func=_reproduce)
 
     rs = sub.add_parser("results", help="regenerate bench/RESULTS.md from the benchmark records in bench/results/")
     rs.add_argument("--dir", help="folder of records (default: bench/results)")

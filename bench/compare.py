@@ -24,7 +24,7 @@ import planegeom.synth
 from .paper import SECTIONS, paper_pose_rows
 
 __all__ = ["CompareConfig", "MethodRun", "Case", "RANDOM_PROBLEMS", "run_compare", "format_compare",
-           "compare_headline", "compare_report", "render_extra_missing"]
+           "compare_headline", "compare_report", "render_extra_missing", "run_method"]
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class CompareConfig:
 @dataclass(frozen=True)
 class MethodRun:
     """One refiner's results: summary over ``pairs`` pairs (None when skipped), per-pair errors and
-    times, statuses, and ``note`` (why it was skipped or restricted)."""
+    times, statuses, ``note`` (why it was skipped or restricted) and, when asked for, the results."""
 
     name: str
     summary: pg.PoseSummary | None
@@ -54,6 +54,7 @@ class MethodRun:
     seconds: np.ndarray
     statuses: dict
     note: str = ""
+    results: list | None = None
 
     @property
     def pairs(self) -> int:
@@ -110,7 +111,11 @@ def _items(config: CompareConfig):
     return [Case(it.problem, it.gt.pose) for it in items], preset.family
 
 
-def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
+def run_method(name: str, items, *, slow_pairs: int = 5, options: dict | None = None,
+               keep_results: bool = False) -> MethodRun:
+    """Run the refiner ``name`` (with ``options``) on ``items`` (``Case``s); a refiner the problems
+    cannot serve, or that is unavailable here, is skipped with the reason in ``note``; a slow replica
+    runs on the first ``slow_pairs``. ``keep_results``: the ``RefineResult``s go into ``results``."""
     cls = pg.refiners.refiner_class(name)
     missing = sorted({m for it in items for m in cls.missing(it.problem)})
     empty = np.zeros(0)
@@ -119,10 +124,10 @@ def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
     reason = cls.unavailable()
     if reason:  # e.g. a learned refiner without trained weights
         return MethodRun(name, None, empty, empty, empty, {}, f"unavailable: {reason}")
-    refiner = pg.refiners.get(name)
+    refiner = pg.refiners.get(name, **(options or {}))
     note = ""
-    if cls.slow and config.slow_pairs < len(items):
-        items = items[: config.slow_pairs]
+    if cls.slow and slow_pairs < len(items):
+        items = items[:slow_pairs]
         note = f"slow replica: first {len(items)} pairs"
     problems = [it.problem for it in items]
     if cls.requires or cls.slow:
@@ -138,7 +143,7 @@ def _run_one(name: str, items, config: CompareConfig) -> MethodRun:
     for r in results:
         statuses[r.status] = statuses.get(r.status, 0) + 1
     return MethodRun(name, pg.pose_summary(rot, trans), rot, trans, np.array([r.wall_time_s for r in results]),
-                     statuses, note)
+                     statuses, note, results if keep_results else None)
 
 
 def run_compare(config: CompareConfig = CompareConfig(), *, progress: bool = False):
@@ -151,7 +156,7 @@ def run_compare(config: CompareConfig = CompareConfig(), *, progress: bool = Fal
     for name in names:
         if progress:
             print(f"  running {name} ...", flush=True)
-        runs.append(_run_one(name, items, config))
+        runs.append(run_method(name, items, slow_pairs=config.slow_pairs))
     return items, runs, set_seconds, family
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import planegeom
 from planegeom.files import write_text
 
-__all__ = ["RESULTS_DIR", "record", "write_record", "load_records", "render_results", "render_compare_table",
+__all__ = ["RESULTS_DIR", "code_commit", "record", "write_record", "load_records", "render_results", "render_compare_table",
            "update_readme_block", "update_results"]
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
@@ -29,7 +29,7 @@ BLOCK = ("<!-- begin results: compare (planegeom results writes this block from 
          "<!-- end results: compare -->")
 
 
-def _commit() -> str | None:
+def code_commit() -> str | None:
     """The checkout's commit (with "+changes" when the tree has uncommitted edits), or None outside git."""
     root = Path(__file__).resolve().parents[1]
     try:
@@ -48,7 +48,7 @@ def record(benchmark: str, command: str, headline: dict[str, str], report) -> di
         "benchmark": benchmark,
         "command": command,
         "planegeom": planegeom.__version__,
-        "commit": _commit(),
+        "commit": code_commit(),
         "date": datetime.date.today().isoformat(),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
         "headline": {str(k): str(v) for k, v in headline.items()},

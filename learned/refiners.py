@@ -115,6 +115,12 @@ class NopeSACRefiner(Refiner):
         elif self.unavailable():
             raise ValueError(f"weights: {self.unavailable()}; pass weights=<path>")
 
+    def num_parameters(self, family: str = "mp3d") -> int:
+        """Learned parameters of the model this refiner runs for ``family`` problems (pose head and plane
+        matcher; the image backbone and plane detector of the paper's network are not part of it)."""
+        path = self.options.weights if self.options.weights is not None else _shipped(family, self.shipped_weights())
+        return sum(p.numel() for p in load_weights(path).parameters())
+
     def _load(self, path: str):
         o = self.options
         head = load_weights(path).pose_head

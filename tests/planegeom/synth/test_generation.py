@@ -237,22 +237,55 @@ if __name__ == "__main__":
 """
 
 
-@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="no /dev/shm to look for left-over named resources in")
+def _process_tree(root: int) -> set[int]:
+    """``root`` and its descendants (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+    tree, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        tree.add(pid)
+        todo.extend(children.get(pid, ()))
+    return tree
+
+
+def _shm_files_in_use(pids) -> set[str]:
+    """The /dev/shm files the processes map (named semaphores and shared memory are mapped files)."""
+    found = set()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/maps") as f:
+                found |= {line.split(maxsplit=5)[-1].strip() for line in f if "/dev/shm/" in line}
+        except OSError:
+            continue
+    return found
+
+
+@pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/maps") or not os.path.isdir("/dev/shm"),
+                    reason="needs Linux /proc and /dev/shm")
 def test_a_killed_parallel_run_leaves_nothing_in_dev_shm(tmp_path):
-    # SIGKILL of the whole process group (parent, workers, resource tracker): nothing may stay behind
-    # (the library pools leave their named semaphores there).
+    # A parallel stream (parent, workers, resource tracker) uses no named resource in /dev/shm, so a
+    # SIGKILL of the whole group can leave none behind (a ProcessPoolExecutor maps 5 named semaphores).
     import signal
 
-    before = set(os.listdir("/dev/shm"))
     with _run_script(tmp_path, _STREAM_UNTIL_KILLED, start_new_session=True) as child:
         try:
             assert child.stdout.readline().strip() == "40", child.stderr.read()
-            running = set(os.listdir("/dev/shm")) - before
+            tree = _process_tree(child.pid)
+            in_use = _shm_files_in_use(tree)
         finally:
             os.killpg(child.pid, signal.SIGKILL)
             child.wait()
-    assert running == set()
-    assert set(os.listdir("/dev/shm")) - before == set()
+    assert len(tree) >= 3          # the parent and its two workers (and the resource tracker)
+    assert in_use == set()
+    assert not [f for f in in_use if os.path.exists(f)]
 
 
 def test_no_pairs_start_no_pool(monkeypatch):
