@@ -9,6 +9,7 @@ import planegeom
 
 from .compare import CompareConfig
 from .demo import DemoConfig
+from .sweep import command as sweep_command
 
 
 def _demo(args) -> int:
@@ -342,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--no-pose-check", action="store_true",
                     help="merge every candidate match, not only those the pose agrees with (NOPE-SAC's filter)")
     rc.set_defaults(func=_reconstruct)
+
+    sweep_command.add_parser(sub, _positive_int)
     return parser
 
 
