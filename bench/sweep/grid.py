@@ -34,6 +34,8 @@ NOISE_MODES = ("paired", "crossed")
 #: The knobs of the problems a sweep does not vary: ``random_pairs``'s defaults (60 deg maximum rotation,
 #: 1.5 m translation std, initial pose off by |N(0, 10 deg)| and N(0, 0.5 m) per axis).
 BASE_PROBLEMS = RandomPairsConfig()
+#: The ``RandomPairsConfig`` fields a sweep varies (the fields of ``GridPoint``).
+SWEPT = ("normal_noise_deg", "offset_noise_m", "outlier_ratio", "num_planes")
 
 
 def canonical_json(obj) -> str:
@@ -142,7 +144,13 @@ def _parse_value(text: str, tp, where: str):
     if origin in (typing.Union, types.UnionType):
         if type(None) in args and text.lower() == "none":
             return None
-        for arg in (a for a in args if a is not type(None)):
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            try:
+                return _parse_value(text, rest[0], where)
+            except ValueError as exc:
+                raise ValueError(f"{exc} (or none)" if type(None) in args else str(exc)) from None
+        for arg in rest:
             try:
                 return _parse_value(text, arg, where)
             except ValueError:
@@ -331,7 +339,8 @@ class SweepConfig:
                 "noise": self.noise, "outlier_ratio": list(self.outlier_ratio), "num_planes": list(self.num_planes),
                 "methods": list(self.methods),
                 "options": [{"method": m, "key": k, "values": [_value_text(v) for v in vs]} for m, k, vs in self.options],
-                "pairs": self.pairs, "seed": self.seed, "problems": dataclasses.asdict(BASE_PROBLEMS)}
+                "pairs": self.pairs, "seed": self.seed,
+                "problems": {k: v for k, v in dataclasses.asdict(BASE_PROBLEMS).items() if k not in SWEPT}}
 
 
 def grid_points(config: SweepConfig) -> list[GridPoint]:

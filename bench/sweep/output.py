@@ -26,6 +26,7 @@ SWEEP_FORMAT = "planegeom-sweep/1"
 SUMMARY_KEYS = ("trans_median_m", "trans_mean_m", "trans_le_1m_pct", "trans_le_0.5m_pct", "trans_le_0.2m_pct",
                 "rot_median_deg", "rot_mean_deg", "rot_le_30deg_pct", "rot_le_15deg_pct", "rot_le_10deg_pct")
 POINT_KEYS = ("normal_noise_deg", "offset_noise_m", "outlier_ratio", "num_planes")
+PER_PAIR_KEYS = ("rot_err_deg", "trans_err_m", "status")
 
 
 def _json_value(value):
@@ -41,8 +42,11 @@ def sweep_cells(specs, keys, records) -> list[dict]:
         point = {k: getattr(spec.point, k) for k in POINT_KEYS}
         cells.append({"key": key, **point, "method": spec.method,
                       "options": {k: _json_value(v) for k, v in spec.options}, "options_text": spec.options_text(),
-                      "pairs": spec.pairs, "problem_seed": spec.problem_seed, "summary": record["summary"],
-                      "statuses": record["statuses"], "per_pair": record["per_pair"]})
+                      "pairs": spec.pairs, "problem_seed": spec.problem_seed,
+                      # a fixed key order, whether the record was just computed or read back from its file
+                      "summary": {k: record["summary"][k] for k in (*SUMMARY_KEYS, "count")},
+                      "statuses": dict(sorted(record["statuses"].items())),
+                      "per_pair": {k: record["per_pair"][k] for k in PER_PAIR_KEYS}})
     return cells
 
 

@@ -77,8 +77,8 @@ def _dask(tasks, scheduler: str, keys):
         with client:
             futures = [client.submit(cell.compute_cell, spec, code, key=f"planegeom-sweep-{key}", pure=False)
                        for (spec, code), key in zip(tasks, keys)]
-            for future in as_completed(futures):
-                yield future.result()
+            for _, record in as_completed(futures, loop=client.loop, with_results=True):
+                yield record
 
     return results()
 
