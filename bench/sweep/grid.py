@@ -257,6 +257,20 @@ def _check_method(name: str) -> None:
                          "random plane pairs do not have; choose refiners that read planes, matches and the initial pose")
 
 
+def _typed_values(method: str, key: str, values) -> tuple:
+    """``values`` of the option ``method.key`` checked against the field's type (each must read back as
+    itself from its command-line spelling) and normalised (an int given for a float field becomes a float)."""
+    where = f"option {method}.{key}"
+    tp = _option_type(pg.refiners.refiner_class(method).Options, tuple(key.split(".")), method, where)
+    out = []
+    for value in values:
+        typed = _parse_value(_value_text(value), tp, where)
+        if typed != value:
+            raise ValueError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+        out.append(typed)
+    return _distinct(tuple(out), where)
+
+
 def _floats(values, name: str, *, upper: float | None = None) -> tuple[float, ...]:
     out = []
     for v in values:
@@ -315,8 +329,7 @@ class SweepConfig:
             if (method, key) in seen:
                 raise ValueError(f"option {method}.{key}: given twice; list all its values in one option")
             seen.add((method, key))
-            _distinct(tuple(map(repr, values)), f"option {method}.{key}")
-        set_("options", tuple((m, k, tuple(v)) for m, k, v in self.options))
+        set_("options", tuple((m, k, _typed_values(m, k, vs)) for m, k, vs in self.options))
         set_("pairs", pg.validate.integer(self.pairs, "pairs", minimum=1))
         set_("seed", pg.validate.integer(self.seed, "seed", minimum=0))
         for method in self.methods:   # every option combination must build (the options' own checks)

@@ -124,10 +124,6 @@ def run_sweep(config: SweepConfig, out, *, jobs: int = 1, scheduler: str | None 
             records[key] = record
             bar.update(1)
     computed = tuple(k for k in todo if k in records)
-    document = sweep_document(config, {"planegeom": next(iter(codes.values()))["planegeom"],
-                                       "problems_source": version.problems_source_hash(),
-                                       "cell_source": version.cell_source_hash(),
-                                       "refiner_source": {m: c["refiner_source"] for m, c in codes.items()}},
-                              sweep_cells(specs, keys, records))
+    document = sweep_document(config, version.sweep_code_version(config.methods), sweep_cells(specs, keys, records))
     timing = timing_document(keys, records)
     return SweepRun(document, timing, computed, cached, write_outputs(out, document, timing))

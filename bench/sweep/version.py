@@ -17,7 +17,8 @@ from pathlib import Path
 
 import planegeom as pg
 
-__all__ = ["source_hash", "refiner_source_hash", "problems_source_hash", "cell_source_hash", "code_version"]
+__all__ = ["source_hash", "refiner_source_hash", "problems_source_hash", "cell_source_hash", "code_version",
+           "sweep_code_version"]
 
 
 def source_hash(path) -> str:
@@ -55,3 +56,9 @@ def code_version(method: str) -> dict:
     """The code version of the cells of ``method``, as JSON values."""
     return {"planegeom": pg.__version__, "refiner_source": refiner_source_hash(method),
             "problems_source": problems_source_hash(), "cell_source": cell_source_hash()}
+
+
+def sweep_code_version(methods) -> dict:
+    """The code version of a sweep over ``methods`` (for ``sweep.json``): one refiner source hash per method."""
+    return {"planegeom": pg.__version__, "problems_source": problems_source_hash(),
+            "cell_source": cell_source_hash(), "refiner_source": {m: refiner_source_hash(m) for m in methods}}

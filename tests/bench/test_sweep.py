@@ -142,11 +142,21 @@ def test_bad_options_are_named(text, message):
     (dict(pairs=0), "pairs: expected a positive integer"),
     (dict(options=(("oneplane-soft", "temperature", (0.5, -1.0)),)), "option oneplane-soft temperature=-1.0: temperature"),
     (dict(options=(("oneplane-soft", "temperature", (1.0,)), ("oneplane-soft", "temperature", (2.0,)))), "given twice"),
+    (dict(options=(("oneplane-soft", "temperature", ("0.5",)),)), "option oneplane-soft.temperature: expected float, got '0.5'"),
+    (dict(options=(("oneplane-soft", "temperature", (1, 1.0)),)), "the same value is given twice"),
+    (dict(options=(("oneplane-soft", "temprature", (1.0,)),)), "has no option 'temprature'"),
+    (dict(options=(("ransac-3pl", "max_samples", (8,)),)), "option ransac-3pl.max_samples: the method 'ransac-3pl' is not swept"),
 ])
 def test_bad_sweeps_are_refused_when_built(change, message):
     with pytest.raises(ValueError) as exc:
         dataclasses.replace(SMALL, **change)
     assert message in str(exc.value)
+
+
+def test_option_values_given_in_code_are_typed_like_the_command_lines():
+    config = dataclasses.replace(SMALL, options=(("oneplane-soft", "temperature", (1, 2)),))
+    assert config.options == (("oneplane-soft", "temperature", (1.0, 2.0)),)
+    assert all(type(v) is float for v in config.options[0][2])
 
 
 def test_the_command_checks_everything_before_any_cell_runs(tmp_path, capsys, count_cells):
