@@ -1,6 +1,7 @@
 """Baselines of reproduced tables and regression checks against them (posebench-style).
 
-A baseline holds a run's values (its first seed) and, per row and column, a tolerance: twice the
+A baseline holds a run's values of the table's columns (its first seed; timings are not compared) and,
+per row and column, a tolerance: twice the
 spread (max - min) of that value over the baseline's seeds, at least a floor per unit. The seed
 spread is how far the value moves when only the random draw of the sets changes; a change of the code
 that moves it further, in the worse direction, is a regression. Runs are deterministic, so checking
@@ -42,9 +43,9 @@ def baseline_record(runs: list[dict], config: dict) -> dict:
     for rec in first["tables"]:
         for row in rec["rows"]:
             key = _key(rec, row)
-            values[key] = row["values"]
+            values[key] = {c: v for c, v in row["values"].items() if c in rec["columns"]}   # no timings
             tolerance[key] = {}
-            for col, v in row["values"].items():
+            for col in values[key]:
                 others = [_find(run, key).get(col) for run in runs]
                 others = [x for x in others if x is not None and not math.isnan(x)]
                 spread = (max(others) - min(others)) if len(others) > 1 else 0.0
