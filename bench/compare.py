@@ -21,6 +21,7 @@ import numpy as np
 import planegeom as pg
 import planegeom.synth
 
+from .options import build_options
 from .paper import SECTIONS, paper_pose_rows
 
 __all__ = ["CompareConfig", "MethodRun", "Case", "RANDOM_PROBLEMS", "run_compare", "format_compare",
@@ -111,9 +112,8 @@ def _items(config: CompareConfig):
     return [Case(it.problem, it.gt.pose) for it in items], preset.family
 
 
-def run_method(name: str, items, *, slow_pairs: int = 5, options: dict | None = None,
-               keep_results: bool = False) -> MethodRun:
-    """Run the refiner ``name`` (with ``options``) on ``items`` (``Case``s); a refiner the problems
+def run_method(name: str, items, *, slow_pairs: int = 5, options=(), keep_results: bool = False) -> MethodRun:
+    """Run the refiner ``name`` (with ``options``, (dotted key, value) overrides) on ``items`` (``Case``s); a refiner the problems
     cannot serve, or that is unavailable here, is skipped with the reason in ``note``; a slow replica
     runs on the first ``slow_pairs``. ``keep_results``: the ``RefineResult``s go into ``results``."""
     cls = pg.refiners.refiner_class(name)
@@ -124,7 +124,7 @@ def run_method(name: str, items, *, slow_pairs: int = 5, options: dict | None = 
     reason = cls.unavailable()
     if reason:  # e.g. a learned refiner without trained weights
         return MethodRun(name, None, empty, empty, empty, {}, f"unavailable: {reason}")
-    refiner = pg.refiners.get(name, **(options or {}))
+    refiner = cls(build_options(cls.Options, options))
     note = ""
     if cls.slow and slow_pairs < len(items):
         items = items[:slow_pairs]

@@ -37,6 +37,16 @@ def check_output_path(path, name: str = "out", *, suffix: str | None = None) -> 
     return p
 
 
+def _mode_for(p: Path) -> int:
+    """The mode a new file at ``p`` gets: the replaced file's, else 0666 minus the umask (as ``open`` does)."""
+    try:
+        return p.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode: str = "wb", *, name: str = "out", encoding: str | None = None):
     """Open a temporary file beside ``path`` for writing (``mode`` "wb" or "w"); on a normal exit it is
@@ -46,6 +56,7 @@ def atomic_write(path, mode: str = "wb", *, name: str = "out", encoding: str | N
         raise ValueError(f"mode: expected 'w' or 'wb', got {mode!r}")
     p = check_output_path(path, name)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent if str(p.parent) else ".")
+    os.fchmod(fd, _mode_for(p))   # mkstemp makes the file private (0600); a written file gets the usual mode
     try:
         with os.fdopen(fd, mode, encoding=encoding if mode == "w" else None) as f:
             yield f

@@ -8,12 +8,12 @@ and the difference (``report``); every run writes ``results.json`` and ``results
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import sys
 
 import planegeom as pg
 
+from ..options import build_options, parse_refiner_option
 from .check import baseline_record, check_against, load_baseline
 from .engine import ReproduceConfig, SetCache, TableResult, check_methods, run_table
 from .protocols import NOT_REPRODUCED, POSE_TABLES, TABLES, protocol
@@ -24,22 +24,19 @@ __all__ = ["ReproduceConfig", "TABLES", "POSE_TABLES", "NOT_REPRODUCED", "run_re
 
 
 def parse_options(specs) -> tuple:
-    """``["oneplane-soft.temperature=0.5", ...]`` -> ``(("oneplane-soft", (("temperature", 0.5),)), ...)``,
-    each refiner built once with its options to check them (a ValueError naming the bad one)."""
+    """``["oneplane-soft.temperature=0.5", ...]`` -> ``(("oneplane-soft", (("temperature", 0.5),)), ...)``:
+    one value each, typed by the refiner's options (``bench.options``) and checked by building the options
+    (a ValueError naming the bad one), before anything runs."""
     by_method: dict[str, dict] = {}
     for spec in specs or ():
-        name, dot, rest = spec.partition(".")
-        key, eq, text = rest.partition("=")
-        if not (dot and eq and name and key):
-            raise ValueError(f"option: expected REFINER.OPTION=VALUE, got {spec!r}")
-        try:
-            value = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            value = text          # a plain string (e.g. a path)
-        by_method.setdefault(name, {})[key] = value
-    for name, opts in by_method.items():
-        pg.refiners.get(name, **opts)   # unknown refiner or option, bad value: ValueError naming it
-    return tuple((name, tuple(sorted(opts.items()))) for name, opts in sorted(by_method.items()))
+        method, key, values = parse_refiner_option(spec)
+        if len(values) != 1:
+            raise ValueError(f"option {spec!r}: reproduce takes one value per option (sweeps take several)")
+        by_method.setdefault(method, {})[key] = values[0]
+    out = tuple((m, tuple(sorted(opts.items()))) for m, opts in sorted(by_method.items()))
+    for method, overrides in out:
+        build_options(pg.refiners.refiner_class(method).Options, overrides)
+    return out
 
 
 def run_reproduce(tables, config: ReproduceConfig, *, progress: bool = False, echo=None) -> tuple[list[TableResult], dict]:

@@ -21,6 +21,7 @@ import numpy as np
 import planegeom as pg
 
 from ..compare import Case, run_method
+from ..options import build_options
 from ..paper import SECTIONS, paper_tables
 from .protocols import Protocol, Row, SetSpec, protocol
 
@@ -31,7 +32,7 @@ __all__ = ["ReproduceConfig", "RowResult", "TableResult", "run_table", "SetCache
 class ReproduceConfig:
     """``pairs`` pairs of each set from ``seed``; slow refiners (seconds per pair) on ``slow_pairs``;
     ``workers`` processes generating the sets; ``cache`` the folder of generated sets (None: none kept);
-    ``options``: {refiner name: {option: value}} applied wherever that refiner runs."""
+    ``options``: ((refiner name, ((dotted option key, value), ...)), ...) applied wherever that refiner runs."""
 
     family: str = "mp3d"
     pairs: int = 200
@@ -41,8 +42,9 @@ class ReproduceConfig:
     cache: str | None = None
     options: tuple = ()
 
-    def options_of(self, method: str) -> dict:
-        return dict(dict(self.options).get(method, ()))
+    def options_of(self, method: str) -> tuple:
+        """The (dotted key, value) overrides of ``method``'s options."""
+        return dict(self.options).get(method, ())
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,7 +232,8 @@ def _run_size(row: Row, items, config: ReproduceConfig):
         return {}, 0, {}, {}, f"unavailable: {cls.unavailable()}"
     values, pairs, _, statuses, note = _run_pose(Row(row.paper_row, method, row.data), items, config)
     out = {"time_matching_pose_s_per_image": values.get("ms_per_pair", float("nan")) / 1e3}
-    refiner = pg.refiners.get(method, **config.options_of(method))
+    cls = pg.refiners.refiner_class(method)
+    refiner = cls(build_options(cls.Options, config.options_of(method)))
     params = getattr(refiner, "num_parameters", None)
     out["params_M"] = params() / 1e6 if callable(params) else float("nan")
     if not callable(params):

@@ -19,12 +19,12 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import types
-import typing
 from dataclasses import dataclass, field
 
 import planegeom as pg
 from planegeom.synth import RandomPairsConfig
+
+from ..options import build_options, option_type, parse_refiner_option, parse_value, split_values, type_name, value_text
 
 __all__ = ["GridPoint", "CellSpec", "SweepConfig", "NOISE_MODES", "parse_option", "split_values", "build_options",
            "expand", "grid_points", "canonical_json"]
@@ -98,150 +98,16 @@ class CellSpec:
 
     def options_text(self) -> str:
         """The overrides as ``key=value`` joined by ``;`` (empty for the defaults)."""
-        return ";".join(f"{k}={_value_text(v)}" for k, v in self.options)
-
-
-def _value_text(value) -> str:
-    if isinstance(value, tuple):
-        return "(" + ",".join(map(_value_text, value)) + ")"
-    if value is None:
-        return "none"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return str(value)
-
-
-def split_values(text: str, where: str) -> list[str]:
-    """Split ``text`` at the commas outside parentheses; empty items are an error."""
-    items, depth, current = [], 0, []
-    for ch in text:
-        if ch == "(":
-            depth += 1
-        elif ch == ")":
-            depth -= 1
-            if depth < 0:
-                raise ValueError(f"{where}: unbalanced ')' in {text!r}")
-        if ch == "," and depth == 0:
-            items.append("".join(current).strip())
-            current = []
-        else:
-            current.append(ch)
-    if depth:
-        raise ValueError(f"{where}: unbalanced '(' in {text!r}")
-    items.append("".join(current).strip())
-    if any(not item for item in items):
-        raise ValueError(f"{where}: empty value in {text!r}")
-    return items
-
-
-def _type_name(tp) -> str:
-    return tp.__name__ if isinstance(tp, type) else str(tp).replace("typing.", "")
-
-
-def _parse_value(text: str, tp, where: str):
-    """``text`` as a value of the annotation ``tp`` (bool, int, float, str, tuple[...], Literal, X | None)."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        if type(None) in args and text.lower() == "none":
-            return None
-        rest = [a for a in args if a is not type(None)]
-        if len(rest) == 1:
-            try:
-                return _parse_value(text, rest[0], where)
-            except ValueError as exc:
-                raise ValueError(f"{exc} (or none)" if type(None) in args else str(exc)) from None
-        for arg in rest:
-            try:
-                return _parse_value(text, arg, where)
-            except ValueError:
-                continue
-        raise ValueError(f"{where}: expected {_type_name(tp)}, got {text!r}")
-    if origin is typing.Literal:
-        for choice in args:
-            if str(choice) == text:
-                return choice
-        raise ValueError(f"{where}: expected one of {', '.join(map(str, args))}, got {text!r}")
-    if tp is bool:
-        lowered = text.lower()
-        if lowered in ("true", "false"):
-            return lowered == "true"
-        raise ValueError(f"{where}: expected true or false, got {text!r}")
-    if tp is int:
-        try:
-            return int(text)
-        except ValueError:
-            raise ValueError(f"{where}: expected an integer, got {text!r}") from None
-    if tp is float:
-        try:
-            return float(text)
-        except ValueError:
-            raise ValueError(f"{where}: expected a number, got {text!r}") from None
-    if tp is str:
-        return text
-    if origin is tuple:
-        if not (text.startswith("(") and text.endswith(")")):
-            raise ValueError(f"{where}: expected a tuple in parentheses, e.g. (0,-1,0), got {text!r}")
-        items = split_values(text[1:-1], where)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_parse_value(item, args[0], where) for item in items)
-        if len(items) != len(args):
-            raise ValueError(f"{where}: expected {len(args)} values in parentheses, got {len(items)} in {text!r}")
-        return tuple(_parse_value(item, arg, where) for item, arg in zip(items, args))
-    raise ValueError(f"{where}: options of type {_type_name(tp)} cannot be set from the command line")
-
-
-def _option_type(options_cls, path: tuple[str, ...], method: str, where: str):
-    """The annotation of the (nested) field ``path`` of the options dataclass ``options_cls``."""
-    names = [f.name for f in dataclasses.fields(options_cls)]
-    head = path[0]
-    if head not in names:
-        raise ValueError(f"{where}: refiner {method!r} has no option {head!r}; its options are "
-                         f"{', '.join(names) if names else 'none'}")
-    tp = typing.get_type_hints(options_cls)[head]
-    if len(path) == 1:
-        if dataclasses.is_dataclass(tp):
-            subs = ", ".join(f.name for f in dataclasses.fields(tp))
-            raise ValueError(f"{where}: {head!r} is a group of options; set one of its fields ({subs}) "
-                             f"as {method}.{head}.FIELD=...")
-        return tp
-    if not dataclasses.is_dataclass(tp):
-        raise ValueError(f"{where}: the option {head!r} of {method!r} has no fields (it is {_type_name(tp)})")
-    return _option_type(tp, path[1:], method, where)
-
-
-def build_options(options_cls, overrides):
-    """An instance of ``options_cls`` (a frozen options dataclass) with ``overrides`` ((dotted key, value),
-    ...) applied, nested groups included; the dataclass's own checks run."""
-    top, groups = {}, {}
-    for key, value in overrides:
-        head, _, rest = key.partition(".")
-        if rest:
-            groups.setdefault(head, []).append((rest, value))
-        else:
-            top[head] = value
-    base = options_cls()
-    for head, sub in groups.items():
-        top[head] = build_options(type(getattr(base, head)), sub)
-    return dataclasses.replace(base, **top)
+        return ";".join(f"{k}={value_text(v)}" for k, v in self.options)
 
 
 def parse_option(text: str, methods) -> tuple[str, str, tuple]:
-    """``METHOD.KEY=V1,V2,...`` as (method, key, parsed values), typed by the options dataclass's fields;
-    the method must be one of ``methods``."""
-    where = f"option {text!r}"
-    left, eq, right = text.partition("=")
+    """``METHOD.KEY=V1,V2,...`` as (method, key, parsed values) for one of the swept ``methods``."""
+    left, eq, _ = text.partition("=")
     method, dot, key = left.strip().partition(".")
-    if not eq or not dot or not key or not method:
-        raise ValueError(f"{where}: expected METHOD.KEY=V1,V2,... (e.g. oneplane-soft.temperature=0.5,1,2)")
-    if method not in methods:
-        raise ValueError(f"{where}: the method {method!r} is not swept; add it to the methods ({', '.join(methods)})")
-    where = f"option {method}.{key}"
-    cls = pg.refiners.refiner_class(method)
-    tp = _option_type(cls.Options, tuple(key.split(".")), method, where)
-    values = tuple(_parse_value(item, tp, where) for item in split_values(right, where))
-    if len(set(map(repr, values))) != len(values):
-        raise ValueError(f"{where}: the same value is given twice in {right!r}")
-    return method, key, values
+    if not (eq and dot and key and method):
+        raise ValueError(f"option {text!r}: expected METHOD.KEY=V1,V2,... (e.g. oneplane-soft.temperature=0.5,1,2)")
+    return parse_refiner_option(text, methods)
 
 
 def _check_method(name: str) -> None:
@@ -261,12 +127,12 @@ def _typed_values(method: str, key: str, values) -> tuple:
     """``values`` of the option ``method.key`` checked against the field's type (each must read back as
     itself from its command-line spelling) and normalised (an int given for a float field becomes a float)."""
     where = f"option {method}.{key}"
-    tp = _option_type(pg.refiners.refiner_class(method).Options, tuple(key.split(".")), method, where)
+    tp = option_type(pg.refiners.refiner_class(method).Options, tuple(key.split(".")), method, where)
     out = []
     for value in values:
-        typed = _parse_value(_value_text(value), tp, where)
+        typed = parse_value(value_text(value), tp, where)
         if typed != value:
-            raise ValueError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+            raise ValueError(f"{where}: expected {type_name(tp)}, got {value!r}")
         out.append(typed)
     return _distinct(tuple(out), where)
 
@@ -338,7 +204,7 @@ class SweepConfig:
                 try:
                     build_options(cls.Options, overrides)
                 except (ValueError, TypeError) as exc:
-                    spelled = ";".join(f"{k}={_value_text(v)}" for k, v in overrides)
+                    spelled = ";".join(f"{k}={value_text(v)}" for k, v in overrides)
                     raise ValueError(f"option {method} {spelled}: {exc}") from None
 
     def variants(self, method: str) -> list[tuple]:
@@ -351,7 +217,7 @@ class SweepConfig:
         return {"normal_noise_deg": list(self.normal_noise_deg), "offset_noise_m": list(self.offset_noise_m),
                 "noise": self.noise, "outlier_ratio": list(self.outlier_ratio), "num_planes": list(self.num_planes),
                 "methods": list(self.methods),
-                "options": [{"method": m, "key": k, "values": [_value_text(v) for v in vs]} for m, k, vs in self.options],
+                "options": [{"method": m, "key": k, "values": [value_text(v) for v in vs]} for m, k, vs in self.options],
                 "pairs": self.pairs, "seed": self.seed,
                 "problems": {k: v for k, v in dataclasses.asdict(BASE_PROBLEMS).items() if k not in SWEPT}}
 

@@ -33,9 +33,11 @@ def test_every_table_has_a_protocol_naming_registered_refiners(family):
 
 def test_options_are_parsed_and_checked_before_anything_runs():
     assert parse_options(["oneplane-soft.temperature=0.5", "oneplane-soft.rot_scale=0.3", "ransac-3pl.offset_threshold_m=1"]) == (
-        ("oneplane-soft", (("rot_scale", 0.3), ("temperature", 0.5))), ("ransac-3pl", (("offset_threshold_m", 1),)))
-    for bad, match in (("oneplane-soft", "expected REFINER.OPTION=VALUE"), ("nope.x=1", "no refiner called 'nope'"),
-                       ("oneplane-soft.nope=1", "has no option 'nope'"), ("oneplane-soft.temperature=-1", "temperature")):
+        ("oneplane-soft", (("rot_scale", 0.3), ("temperature", 0.5))), ("ransac-3pl", (("offset_threshold_m", 1.0),)))
+    for bad, match in (("oneplane-soft", "expected REFINER.KEY=VALUE"), ("nope.x=1", "no refiner called 'nope'"),
+                       ("oneplane-soft.nope=1", "has no option 'nope'"), ("oneplane-soft.temperature=-1", "temperature"),
+                       ("oneplane-soft.temperature=1,2", "one value per option"),
+                       ("oneplane-soft.temperature=warm", "expected a number")):
         with pytest.raises(ValueError, match=match):
             parse_options([bad])
 

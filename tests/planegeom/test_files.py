@@ -78,3 +78,17 @@ def test_a_path_writer_s_files_arrive_together_or_not_at_all(tmp_path):
     with pytest.raises(OSError):
         atomic_write_path(tmp_path / "other.obj", fails)
     assert sorted(os.listdir(tmp_path)) == ["scene.mtl", "scene.obj"]
+
+
+def test_written_files_get_the_usual_mode_not_mkstemp_s_private_one(tmp_path):
+    mask = os.umask(0o022)
+    try:
+        new = write_text(tmp_path / "new.txt", "x")
+        assert new.stat().st_mode & 0o777 == 0o644
+        old = tmp_path / "old.txt"
+        old.write_text("y")
+        old.chmod(0o640)
+        write_text(old, "z")
+        assert old.stat().st_mode & 0o777 == 0o640       # replacing a file keeps its mode
+    finally:
+        os.umask(mask)
