@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up (or reuse) the project's virtual environment in .venv, then run one job:
-#   ./run.sh main    the main job: every refiner side by side on the mp3d-like subset (planegeom compare)
+#   ./run.sh main    the main job: two of the paper's tables reproduced side by side (planegeom reproduce)
 #   ./run.sh test    the whole test suite
 #   ./run.sh setup   set-up only
 # Safe to run any number of times: set-up is skipped when nothing it depends on changed.
@@ -113,6 +113,6 @@ ensure_venv
 
 case "$job" in
     setup) ;;
-    main) exec "$VENV/bin/planegeom" compare "$@" ;;
+    main) exec "$VENV/bin/planegeom" reproduce plane_noise_ab cam_pose_ab_traditional --family mp3d --workers 2 --plot "$@" ;;
     test) exec "$VENV/bin/python" -m pytest "$@" ;;
 esac

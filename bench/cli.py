@@ -35,7 +35,7 @@ def _save_record(args, benchmark: str, headline: dict, report) -> None:
         from .results import record, write_record
 
         write_record(args.json, record(benchmark, _command(args.argv), headline, report))
-        print(f"wrote {args.json}")
+        print(f"wrote {args.json}", file=sys.stderr)
 
 
 def _check_json(args) -> None:
@@ -155,6 +155,9 @@ def _reproduce(args) -> int:
     if args.plot:
         written += plot_tables(payload["tables"], out)
     print("wrote " + ", ".join(written), file=sys.stderr)
+    from .reproduce.report import headline as reproduce_headline
+
+    _save_record(args, "reproduce", reproduce_headline(payload), payload)
     if args.write_baseline:
         runs = [payload]
         for seed in seeds[1:]:
@@ -325,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--write-baseline", metavar="FILE", help="write a baseline of this run (tolerances from --seeds)")
     rp.add_argument("--seeds", type=int, nargs="+", help="with --write-baseline: the seeds whose spread sets the tolerances")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.add_argument("--json", help="also write the run as a results record (bench.results), e.g. bench/results/reproduce.json")
     rp.set_defaults(func=_reproduce)
 
     rs = sub.add_parser("results", help="regenerate bench/RESULTS.md from the benchmark records in bench/results/")

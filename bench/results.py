@@ -24,9 +24,9 @@ __all__ = ["RESULTS_DIR", "code_commit", "record", "write_record", "load_records
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 RESULTS_MD = Path(__file__).resolve().parent / "RESULTS.md"
 README = Path(__file__).resolve().parents[1] / "README.md"
-#: The README block that ``update_results`` fills with the main job's table (``compare.json``).
-BLOCK = ("<!-- begin results: compare (planegeom results writes this block from bench/results/compare.json) -->",
-         "<!-- end results: compare -->")
+#: The README block that ``update_results`` fills with the main job's tables (``reproduce.json``).
+BLOCK = ("<!-- begin results: main job (planegeom results writes this block from bench/results/reproduce.json) -->",
+         "<!-- end results: main job -->")
 
 
 def code_commit() -> str | None:
@@ -109,24 +109,34 @@ def render_compare_table(rec: dict) -> str:
     return "\n".join(lines)
 
 
+def render_main_job(rec: dict) -> str:
+    """The README's results block: the main job's tables (a ``reproduce`` record) with the command."""
+    from .reproduce.report import markdown_tables
+
+    return (f"planegeom {rec['planegeom']} ({rec.get('commit') or 'no git'}), `{rec['command']}`; full tables in "
+            f"`results/reproduce/` when you run it:\n\n" + markdown_tables(rec["report"]))
+
+
 def update_readme_block(readme: Path, rec: dict) -> str:
-    """``readme``'s text with the results block replaced by the main job's table."""
+    """``readme``'s text with the results block replaced by the main job's tables (``reproduce`` record) or,
+    for a ``compare`` record, its table."""
     text = readme.read_text()
     begin, end = BLOCK
     if begin not in text or end not in text:
         raise ValueError(f"readme: {readme} has no results block ({begin} ... {end})")
     head, rest = text.split(begin, 1)
     _, tail = rest.split(end, 1)
-    return f"{head}{begin}\n{render_compare_table(rec)}\n{end}{tail}"
+    body = render_main_job(rec) if rec["benchmark"] == "reproduce" else render_compare_table(rec)
+    return f"{head}{begin}\n{body}\n{end}{tail}"
 
 
 def update_results(directory=RESULTS_DIR, out=RESULTS_MD, readme=README) -> str:
-    """Regenerate ``out`` from the records in ``directory`` and, when there is a ``compare`` record and a
-    ``readme``, the README's results block; returns the RESULTS text written."""
+    """Regenerate ``out`` from the records in ``directory`` and, when there is a ``reproduce`` record (the
+    main job) and a ``readme``, the README's results block; returns the RESULTS text written."""
     records = load_records(directory)
     text = render_results(records)
     write_text(out, text, name="out")
-    compare = next((r for r in records if r["benchmark"] == "compare"), None)
-    if compare is not None and readme is not None:
-        write_text(readme, update_readme_block(Path(readme), compare), name="readme")
+    main = next((r for r in records if r["benchmark"] == "reproduce"), None)
+    if main is not None and readme is not None:
+        write_text(readme, update_readme_block(Path(readme), main), name="readme")
     return text

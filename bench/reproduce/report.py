@@ -14,7 +14,8 @@ from planegeom.files import write_text
 
 from .engine import TableResult
 
-__all__ = ["format_table", "table_record", "results_csv", "write_results", "plot_tables", "SHORT"]
+__all__ = ["format_table", "table_record", "results_csv", "write_results", "plot_tables", "headline", "markdown_tables",
+           "SHORT"]
 
 #: Column key -> short header.
 SHORT = {"trans_median_m": "t med m", "trans_mean_m": "t mean m", "trans_le_1m_pct": "t<=1m %",
@@ -155,3 +156,37 @@ def plot_tables(records: list[dict], out_dir) -> list[str]:
         if any(r["per_pair"] for r in rec["rows"]):
             paths.append(error_cdfs(rec, f"{stem}-cdf.png"))
     return paths
+
+
+def headline(payload: dict) -> dict[str, str]:
+    """The results-record headline of a run: its sets and, per table, how many rows it reproduced."""
+    cfg = payload["config"]
+    out = {"sets": f"{cfg['pairs']} pairs each, {cfg['family']}, seed {cfg['seed']}"}
+    for rec in payload["tables"]:
+        done = sum(1 for r in rec["rows"] if r["values"])
+        out[rec["table"]] = rec["reason"] and "not reproduced" or f"{done} of {len(rec['rows'])} rows run, {rec['seconds']:.0f} s"
+    return out
+
+
+_MEDIANS = (("trans_median_m", "t med (m)"), ("rot_median_deg", "R med (°)"))
+
+
+def markdown_tables(payload: dict) -> str:
+    """The run's pose tables as markdown: per row the paper's and our translation and rotation medians."""
+    cfg = payload["config"]
+    lines = []
+    for rec in payload["tables"]:
+        if rec["reason"] or not any(c in rec["columns"] for c, _ in _MEDIANS):
+            continue
+        lines += [f"`tab:{rec['table']}` ({cfg['family']}, {cfg['pairs']} pairs per set, seed {cfg['seed']}):", "",
+                  "| paper row | ours | set | paper t med (m) | ours | paper R med (°) | ours |", "|---|---|---|---|---|---|---|"]
+        for r in rec["rows"]:
+            if not r["values"] and not r["paper"]:
+                continue
+            cells = []
+            for col, _ in _MEDIANS:
+                cells += [_fmt(r["paper"].get(col), col) if r["paper"] else "", _fmt(r["values"].get(col), col)]
+            ours = r["label"] if r["values"] else f"not reproduced ({r['note']})"
+            lines.append(f"| {r['paper_row'] or ''} | {ours} | {r['set'] or ''} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()

@@ -68,7 +68,8 @@ def test_a_table_reproduced_side_by_side(tmp_path):
 
 def test_command_writes_results_and_keeps_stdout_for_tables(tmp_path, capsys):
     out = tmp_path / "r"
-    assert cli.main(["reproduce", "plane_noise_ab", "MLPs", "--pairs", "3", "--out", str(out), "--quiet", "--plot"]) == 0
+    assert cli.main(["reproduce", "plane_noise_ab", "MLPs", "--pairs", "3", "--out", str(out), "--quiet", "--plot",
+                     "--json", str(tmp_path / "reproduce.json")]) == 0
     captured = capsys.readouterr()
     assert "tab:plane_noise_ab" in captured.out and "paper" in captured.out and "Δ" in captured.out
     assert "not reproduced: an architecture listing" in captured.out
@@ -79,6 +80,14 @@ def test_command_writes_results_and_keeps_stdout_for_tables(tmp_path, capsys):
     assert csv[0].startswith("table,family,paper_row") and any(",rot_median_deg," in line for line in csv)
     assert (out / "plane_noise_ab-mp3d-vs-paper.png").stat().st_size > 1000
     assert (out / "plane_noise_ab-mp3d-cdf.png").stat().st_size > 1000
+    # the record fills the README's results block: per row the paper's and our medians
+    from bench.results import BLOCK, update_readme_block
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"x\n{BLOCK[0]}\n{BLOCK[1]}\n")
+    block = update_readme_block(readme, json.loads((tmp_path / "reproduce.json").read_text()))
+    assert "`tab:plane_noise_ab`" in block and "| Initial Pose | initial | mp3d-like | 0.69 |" in block
+    assert "tab:MLPs" not in block        # a table not reproduced has no rows there
     assert cli.main(["reproduce", "nope", "--out", str(out)]) == 2
     assert cli.main(["reproduce", "--option", "closed-form.rank_tol=-1", "--out", str(out)]) == 2
     assert "rank_tol" in capsys.readouterr().err
