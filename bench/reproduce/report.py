@@ -171,8 +171,9 @@ def headline(payload: dict) -> dict[str, str]:
 _MEDIANS = (("trans_median_m", "t med (m)"), ("rot_median_deg", "R med (°)"))
 
 
-def markdown_tables(payload: dict) -> str:
-    """The run's pose tables as markdown: per row the paper's and our translation and rotation medians."""
+def markdown_tables(payload: dict, extra_methods=()) -> str:
+    """The run's pose tables as markdown: per paper row (and rows of ``extra_methods``) the paper's and our
+    translation and rotation medians."""
     cfg = payload["config"]
     lines = []
     for rec in payload["tables"]:
@@ -181,7 +182,7 @@ def markdown_tables(payload: dict) -> str:
         lines += [f"`tab:{rec['table']}` ({cfg['family']}, {cfg['pairs']} pairs per set, seed {cfg['seed']}):", "",
                   "| paper row | ours | set | paper t med (m) | ours | paper R med (°) | ours |", "|---|---|---|---|---|---|---|"]
         for r in rec["rows"]:
-            if not r["values"] and not r["paper"]:
+            if not (r["paper_row"] or r["method"] in extra_methods) or (not r["values"] and not r["paper"]):
                 continue
             cells = []
             for col, _ in _MEDIANS:
