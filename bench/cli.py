@@ -362,6 +362,20 @@ def _positive_int(text: str) -> int:
     return value
 
 
+#: Commands that make synthetic scenes (they need the render extra).
+_RENDERS = ("generate", "synthbench", "reproduce", "tune", "train")
+
+
+def _require_render(args) -> None:
+    if args.command in _RENDERS and not getattr(args, "list", False):
+        from .compare import render_extra_missing
+
+        missing = render_extra_missing()
+        if missing:
+            raise ValueError(f"{args.command}: the synthetic scenes need {missing!r}, which is not installed: "
+                             "pip install 'planegeom[render]'")
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -371,6 +385,7 @@ def main(argv=None) -> int:
     args.argv = argv
     try:
         _check_json(args)
+        _require_render(args)
         return args.func(args)
     except ValueError as exc:
         print(f"planegeom: error: {exc}", file=sys.stderr)

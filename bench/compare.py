@@ -13,6 +13,7 @@ and the column is the median of their per-pair wall times. Then ``nume-ref-1`` a
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 
@@ -147,16 +148,21 @@ def run_method(name: str, items, *, slow_pairs: int = 5, options=(), keep_result
 
 
 def run_compare(config: CompareConfig = CompareConfig(), *, progress: bool = False):
-    """Generate (or load) the set and run every refiner; returns (items, runs, set seconds, family)."""
+    """Generate (or load) the set and run every refiner; returns (items, runs, set seconds, family). Every
+    refiner name is checked before the set is made; ``progress`` shows a bar on stderr."""
+    from tqdm import tqdm
+
+    names = list(config.methods) if config.methods else sorted(pg.refiners.names(), key=lambda n: (n != "initial", n))
+    for name in names:
+        pg.refiners.refiner_class(name)   # ValueError naming the known refiners, before anything runs
     start = time.perf_counter()
     items, family = _items(config)
     set_seconds = time.perf_counter() - start
-    names = list(config.methods) if config.methods else sorted(pg.refiners.names(), key=lambda n: (n != "initial", n))
     runs = []
-    for name in names:
-        if progress:
-            print(f"  running {name} ...", flush=True)
-        runs.append(run_method(name, items, slow_pairs=config.slow_pairs))
+    with tqdm(names, desc="compare", unit="refiner", disable=not progress, file=sys.stderr, leave=False) as bar:
+        for name in bar:
+            bar.set_postfix_str(name)
+            runs.append(run_method(name, items, slow_pairs=config.slow_pairs))
     return items, runs, set_seconds, family
 
 

@@ -141,6 +141,10 @@ assert cli.main(["demo", "--pairs", "30", "--planes", "6"]) == 0
 assert cli.main(["compare", "--methods", "initial", "closed-form", "ransac-3pl", "nopesac-soft", "--pairs", "5", "--quiet"]) == 0
 from planegeom import refiners
 print("REASON", refiners.refiner_class("nopesac-pi").unavailable())
+import tempfile
+with tempfile.TemporaryDirectory() as d:
+    assert cli.main(["reproduce", "plane_noise_ab", "--pairs", "2", "--out", d, "--quiet"]) == 2
+    assert cli.main(["generate", "--n", "2", "--out", d + "/x.npz", "--quiet"]) == 2
 """
 
 
@@ -155,6 +159,8 @@ def test_plane_only_commands_run_without_the_optional_extras():
            "(pip install 'planegeom[learned]')" in out
     assert "REASON needs the package 'torch'" in out
     assert "synthetic scenes need 'open3d'" in run.stderr
+    assert "reproduce: the synthetic scenes need 'open3d', which is not installed: pip install 'planegeom[render]'" \
+        in run.stderr and "Traceback" not in run.stderr
 
 
 def test_the_old_names_still_work_and_warn():
