@@ -180,11 +180,13 @@ def test_stream_continues_the_set_serial_or_parallel():
 def test_closing_a_parallel_stream_stops_its_workers():
     import multiprocessing as mp
 
+    before = set(mp.active_children())        # e.g. a reusable joblib executor of another test
     s = stream("scannet-train", seed=3, workers=2)
     first = next(s)
-    assert len(mp.active_children()) >= 2
+    ours = set(mp.active_children()) - before
+    assert len(ours) == 2
     s.close()
-    assert mp.active_children() == []
+    assert not [p for p in ours if p.is_alive()]
     assert generate("scannet-train", 1, seed=3, workers=2)[0].gt.pose.t.tobytes() == first.gt.pose.t.tobytes()
 
 

@@ -81,8 +81,10 @@ def test_a_worker_that_dies_is_an_error_not_a_hang():
 def test_close_stops_every_worker():
     import multiprocessing as mp
 
+    before = set(mp.active_children())
     pool = WorkerPool(2)
-    assert len(mp.active_children()) >= 2
+    ours = set(mp.active_children()) - before
+    assert len(ours) == 2
     pool.close()
-    assert mp.active_children() == []
+    assert not [p for p in ours if p.is_alive()]
     pool.close()   # twice is fine
