@@ -4,7 +4,9 @@ The only module that knows about Habitat axes. In the official code and SparsePl
 
 * relative poses are camera 1 expressed in camera 2 (``rel_pose = {position, rotation}``) in
   Habitat axes (x right, y up, z backward), with quaternions (w, x, y, z);
-* planes are offset-scaled normals ``p = n * d`` in each view's OpenCV frame.
+* planes are offset-scaled normals ``p = n * d`` in each view's OpenCV frame;
+* an absolute camera (the dataset JSONs' ``camera = {position, rotation}``) is camera-to-world with
+  Habitat camera axes: ``X_world = R_h X_cam_h + position``.
 
 With ``F = diag(1, -1, -1)``: ``R_cv = F R_h F`` and ``t_cv = F t_h`` (research/nopesac_official.md
 section 1.3). F is its own inverse, so the same formulas convert back.
@@ -24,6 +26,8 @@ __all__ = [
     "pose_to_habitat",
     "pose_from_official",
     "pose_to_official",
+    "camera_from_habitat",
+    "camera_to_habitat",
     "planes_from_nd",
     "planes_to_nd",
 ]
@@ -70,6 +74,30 @@ def pose_to_official(pose: Pose):
         raise ValueError(f"pose: expected a Pose, got {type(pose).__name__}")
     R_h, t_h = _flip_pose(pose.R, pose.t)
     return t_h, Pose(R_h, t_h).as_quat_wxyz(canonical=True)
+
+
+def camera_from_habitat(position, rotation_wxyz, *, normalize: bool = False) -> Pose:
+    """``world_from_cam`` with OpenCV camera axes from a Habitat camera-to-world pose.
+
+    position: (..., 3) metres, the camera centre in the world; rotation_wxyz: (..., 4) unit quaternion
+    (w, x, y, z) of the camera's Habitat axes in the world (``normalize`` accepts any non-zero one).
+    The world frame is kept; only the camera axes flip: ``R = R_h F``, centre = position. Relative
+    poses follow by composition, ``cam2_from_cam1 = world_from_cam2.inverse().compose(world_from_cam1)``.
+    """
+    C = validate.as_float(position, "position", trailing=(3,))
+    R_h = _quat_wxyz_to_matrix(rotation_wxyz, normalize, "rotation_wxyz")
+    validate.lead_shape(position=(C, 1), rotation_wxyz=(R_h, 2))
+    R_h, C = np.broadcast_arrays(R_h, C[..., None, :])
+    return Pose(R_h * _F[None, :], C[..., 0, :])
+
+
+def camera_to_habitat(world_from_cam: Pose):
+    """(position (..., 3), rotation_wxyz (..., 4) with w >= 0): the Habitat camera-to-world pose of a
+    ``world_from_cam`` with OpenCV camera axes; the inverse of ``camera_from_habitat``."""
+    if not isinstance(world_from_cam, Pose):
+        raise ValueError(f"world_from_cam: expected a Pose, got {type(world_from_cam).__name__}")
+    R_h = world_from_cam.R * _F[None, :]
+    return world_from_cam.t.copy(), Pose(R_h, world_from_cam.t).as_quat_wxyz(canonical=True)
 
 
 def planes_from_nd(p, name: str = "p", *, min_offset: float = 1e-9):
