@@ -234,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--pairs", type=_positive_int, default=100)
     cmp_.add_argument("--subset", action="store_true", help="the first 100 pairs (the default size)")
     cmp_.add_argument("--seed", type=int, default=0)
-    cmp_.add_argument("--data", help="read the pairs from this file (planegeom generate --out) instead")
+    cmp_.add_argument("--data", help="read the pairs from this file instead: a synthetic set (planegeom generate --out), "
+                      "a plane-observation file (planegeom.io) or a SparsePlanes / PlaneFormers JSON")
     cmp_.add_argument("--no-images", action="store_true", help="no 640 x 480 images (pixel-based refiners are skipped)")
     cmp_.add_argument("--slow-pairs", type=_positive_int, default=CompareConfig.slow_pairs, help="pairs for the slow SparsePlanes replicas")
     cmp_.add_argument("--methods", nargs="+", help="refiner names (default: all registered)")

@@ -32,7 +32,9 @@ __all__ = ["CompareConfig", "MethodRun", "Case", "RANDOM_PROBLEMS", "run_compare
 @dataclass(frozen=True)
 class CompareConfig:
     """What ``planegeom compare`` runs: ``pairs`` pairs of ``preset`` from ``seed`` (images when ``rgb``;
-    "random": random plane pairs, ``RANDOM_PROBLEMS``), or of the file ``data``; ``slow_pairs`` pairs for slow refiners; ``methods`` (None: all registered)."""
+    "random": random plane pairs, ``RANDOM_PROBLEMS``), or of the file ``data`` (a synthetic set, a
+    ``planegeom-observations/1`` file or a SparsePlanes / PlaneFormers JSON; ``bench.pair_files``);
+    ``slow_pairs`` pairs for slow refiners; ``methods`` (None: all registered)."""
 
     preset: str = "mp3d-like"
     pairs: int = 100
@@ -75,10 +77,12 @@ RANDOM_PROBLEMS = pg.synth.RandomPairsConfig(num_planes=6, normal_noise_deg=3.0,
 
 @dataclass(frozen=True, eq=False)
 class Case:
-    """One pair of a comparison: the problem a refiner sees and the ground-truth pose."""
+    """One pair of a comparison: the problem a refiner sees, the ground-truth pose, and a note on how
+    the problem was made (printed under the table) when it came from a plane-observation file."""
 
     problem: pg.PairProblem
     pose: pg.Pose
+    note: str = ""
 
 
 def render_extra_missing() -> str | None:
@@ -97,8 +101,9 @@ def render_extra_missing() -> str | None:
 def _items(config: CompareConfig):
     """(cases, family) of the set the config names."""
     if config.data:
-        data = pg.synth.load_dataset(config.data)
-        return [Case(it.problem, it.gt.pose) for it in data[: config.pairs]], data.family
+        from .pair_files import load_cases
+
+        return load_cases(config.data, config.pairs)
     if config.preset == "random":
         P = pg.synth.random_pairs(config.pairs, RANDOM_PROBLEMS, seed=config.seed)
         return [Case(p, pg.Pose(R, t)) for p, R, t in zip(P.problems(), P.R_gt, P.t_gt)], None
@@ -223,6 +228,8 @@ def format_compare(config: CompareConfig, items, runs, set_seconds: float, famil
     ms = {r.name: f"{r.median_ms:.2f}" for r in done}
     pairs = {r.name: str(r.pairs) for r in done}
     lines = [pg.format_pose_table(rows, title=title, extra_columns={"ms/pair": ms, "pairs": pairs})]
+    for note in sorted({getattr(it, "note", "") for it in items} - {""}):
+        lines.append(f"  data: {note}")
     for r in runs:
         if r.note:
             lines.append(f"  {r.name}: {r.note}")

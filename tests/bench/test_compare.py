@@ -96,3 +96,44 @@ def test_stage_times_sum_to_the_total():
     from planegeom.synth import camera_search, observations
     assert camera_search._render_pairs.__name__ == "_render_pairs"   # the wrappers are removed again
     assert observations.room_camera_pairs.__name__ == "room_camera_pairs"
+
+
+def _observed_pairs(n, rgb):
+    from tests.planegeom.io.synthetic_pairs import synthetic_observed
+
+    return synthetic_observed(n, rgb)
+
+
+def test_compare_reads_sparseplanes_json_and_skips_refiners_without_images(capsys, tmp_path):
+    import planegeom.io as pio
+
+    pairs, cameras = _observed_pairs(2, False)
+    path = tmp_path / "pairs.json"
+    pio.write_sparseplanes_json(path, pairs, cameras)
+    assert cli.main(["compare", "--data", str(path), "--methods", "initial", "closed-form", "homo-ref", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "2 pairs of" in text and "homo-ref: skipped: the problems have no images" in text
+    assert "start from the identity" in text and "oracle matching" in text
+    config = CompareConfig(data=str(path), methods=("closed-form",))
+    _, runs, _, _ = run_compare(config)
+    # annotated planes and correspondences: the closed form recovers the ground truth
+    assert runs[0].rot_err_deg.max() < 1e-6 and runs[0].trans_err_m.max() < 1e-6
+
+
+def test_compare_reads_observation_files_and_leaves_out_pairs_without_truth(capsys, tmp_path):
+    import dataclasses
+
+    import planegeom.io as pio
+
+    pairs, _ = _observed_pairs(2, True)
+    with_initial = dataclasses.replace(pairs[0], initial=pairs[0].truth.pose)
+    no_truth = dataclasses.replace(pairs[1], truth=None)
+    path = tmp_path / "obs.npz"
+    pio.save_observations(path, [with_initial, no_truth, pairs[1]])
+    assert cli.main(["compare", "--data", str(path), "--methods", "initial", "homo-ref", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "2 pairs of" in text and "1 of 3 pairs have no ground-truth pose and are left out" in text
+    assert "1 of 2 pairs have no initial pose" in text and "homo-ref: skipped" not in text
+    pio.save_observations(path, [no_truth])
+    assert cli.main(["compare", "--data", str(path), "--quiet"]) == 2
+    assert "none of the 1 pairs" in capsys.readouterr().err
