@@ -1,0 +1,76 @@
+"""Depth-image geometry: lifting pixels, fitting planes to labelled points, and depth agreement of poses.
+
+Convention: OpenCV camera frames, metres, z-depth; pixel (u, v) is the centre of column u, row v;
+poses ``cam2_from_cam1`` (X2 = R X1 + t); planes ``n . X = d`` with d > 0 (n from the camera to the plane).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["lift_depth", "fit_labelled_planes", "depth_agreement"]
+
+
+def lift_depth(depth: np.ndarray, K: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Camera points (h, w, 3) of every ``stride``-th pixel (rows and columns from 0) and valid (h, w),
+    True where the depth is positive: X = z K^-1 [u, v, 1]."""
+    H, W = depth.shape
+    v, u = np.mgrid[0:H:stride, 0:W:stride]
+    z = depth[v, u]
+    fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
+    y = (v - cy) / fy
+    x = (u - cx - s * y) / fx
+    return np.stack([x * z, y * z, z], axis=-1), z > 0
+
+
+def fit_labelled_planes(points: np.ndarray, labels: np.ndarray, count: int):
+    """Least-squares planes of the points of each label 0 .. count - 1 (labels < 0 are ignored).
+
+    points: (N, 3); labels: (N,) int. Returns (normals (count, 3), offsets (count,), sizes (count,),
+    rms (count,) the root-mean-square distance of a label's points to its plane); the normal is the
+    least eigenvector of the points' covariance, oriented so the offset is >= 0. Labels with fewer
+    than three points get the normal (0, 0, 1), offset 0 and size as counted.
+    """
+    keep = labels >= 0
+    L, P = labels[keep], points[keep]
+    sizes = np.bincount(L, minlength=count).astype(np.float64)
+    n = np.maximum(sizes, 1.0)
+    mean = np.stack([np.bincount(L, P[:, i], minlength=count) for i in range(3)], axis=1) / n[:, None]
+    Q = P - mean[L]
+    cov = np.empty((count, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.bincount(L, Q[:, i] * Q[:, j], minlength=count) / n
+    w, V = np.linalg.eigh(cov)
+    normals = V[:, :, 0]
+    offsets = np.einsum("mi,mi->m", normals, mean)
+    flip = offsets < 0
+    normals[flip] *= -1.0
+    offsets[flip] *= -1.0
+    few = sizes < 3
+    normals[few], offsets[few] = (0.0, 0.0, 1.0), 0.0
+    return normals, offsets, sizes, np.sqrt(np.clip(w[:, 0], 0.0, None))
+
+
+def depth_agreement(R: np.ndarray, t: np.ndarray, points1: np.ndarray, depth2: np.ndarray, K: np.ndarray,
+                    abs_tol: float, rel_tol: float) -> np.ndarray:
+    """How many of view 1's points each pose puts onto view 2's depth: (B,) int.
+
+    R: (B, 3, 3), t: (B, 3) candidate poses ``cam2_from_cam1``; points1: (P, 3) camera-1 points;
+    depth2: (H, W) metres (0 = none); K: (3, 3) intrinsics of view 2. A point agrees when it lands in
+    front of camera 2, inside the image, on a pixel with depth, and its z differs from that depth by
+    less than ``abs_tol + rel_tol * z``. (Depth-consistency verification, as in dense RGB-D
+    registration; the count rewards overlap as well as accuracy.)
+    """
+    H, W = depth2.shape
+    KR = K @ R
+    Y = np.matmul(points1[None], np.swapaxes(KR, 1, 2)) + (K @ t[..., None])[..., 0][:, None, :]
+    z = Y[..., 2]
+    front = z > 1e-3
+    zs = np.where(front, z, 1.0)
+    u = np.rint(Y[..., 0] / zs).astype(np.int64)
+    v = np.rint(Y[..., 1] / zs).astype(np.int64)
+    inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    D = depth2[np.where(inside, v, 0), np.where(inside, u, 0)]
+    ok = inside & (D > 0) & (np.abs(D - z) < abs_tol + rel_tol * z)
+    return ok.sum(axis=1)
