@@ -73,6 +73,15 @@ def _compare(args) -> int:
     return 0
 
 
+def _rgbd(args) -> int:
+    from .rgbd import DEFAULT_REFINERS, RGBDBenchConfig, run_and_print
+
+    config = RGBDBenchConfig(dataset=args.dataset, out=args.out, refiners=tuple(args.refiners or DEFAULT_REFINERS),
+                             method=args.method, baseline=not args.no_baseline, pairs=args.pairs, export=args.export)
+    run_and_print(config, progress=not args.quiet)
+    return 0
+
+
 def _generate(args) -> int:
     from .generate import run_generate
 
@@ -243,6 +252,17 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--quiet", action="store_true", help="no progress lines")
     cmp_.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     cmp_.set_defaults(func=_compare)
+
+    rg = sub.add_parser("rgbd", help="the planar path on real RGB-D pairs beside Open3D's FPFH registration (pose errors, seconds)")
+    rg.add_argument("--dataset", required=True, help="a folder with pairs.csv (Redwood / ICL-NUIM or TUM layout), or a folder of them")
+    rg.add_argument("--out", help="write rgbd.json (and exported scenes) here")
+    rg.add_argument("--refiners", nargs="+", help="refiner names (default: the core's refiners without an upright prior)")
+    rg.add_argument("--method", choices=("patches", "ransac"), default="patches", help="plane segmenter")
+    rg.add_argument("--pairs", type=_positive_int, help="at most this many pairs per dataset")
+    rg.add_argument("--export", type=int, default=0, help="write the reconstructed scenes (PLY, PNG) of this many pairs per dataset")
+    rg.add_argument("--no-baseline", action="store_true", help="skip Open3D's FPFH registration")
+    rg.add_argument("--quiet", action="store_true", help="no progress lines")
+    rg.set_defaults(func=_rgbd)
 
     gen = sub.add_parser("generate", help="generate a synthetic pair set (npz) and report its statistics")
     gen.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synth.PRESETS)")

@@ -63,14 +63,17 @@ def depth_agreement(R: np.ndarray, t: np.ndarray, points1: np.ndarray, depth2: n
     registration; the count rewards overlap as well as accuracy.)
     """
     H, W = depth2.shape
-    KR = K @ R
-    Y = np.matmul(points1[None], np.swapaxes(KR, 1, 2)) + (K @ t[..., None])[..., 0][:, None, :]
+    # float32 is ample for pixel positions and centimetre tolerances, and halves the memory traffic.
+    KR = (K @ R).astype(np.float32)
+    Kt = (K @ t[..., None])[..., 0].astype(np.float32)
+    Y = np.matmul(points1.astype(np.float32)[None], np.swapaxes(KR, 1, 2)) + Kt[:, None, :]
     z = Y[..., 2]
     front = z > 1e-3
-    zs = np.where(front, z, 1.0)
-    u = np.rint(Y[..., 0] / zs).astype(np.int64)
-    v = np.rint(Y[..., 1] / zs).astype(np.int64)
+    zs = np.where(front, z, np.float32(1.0))
+    u = np.rint(Y[..., 0] / zs)
+    v = np.rint(Y[..., 1] / zs)
     inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    D = depth2[np.where(inside, v, 0), np.where(inside, u, 0)]
+    flat = np.where(inside, v * W + u, 0).astype(np.int64)
+    D = depth2.astype(np.float32, copy=False).ravel()[flat]
     ok = inside & (D > 0) & (np.abs(D - z) < abs_tol + rel_tol * z)
     return ok.sum(axis=1)

@@ -59,14 +59,14 @@ class InitialPoseOptions:
     min_pair_angle_deg: float = 20.0
     appearance_gate: float = 0.3
     max_triplet_hypotheses: int = 1500
-    max_pair_rotations: int = 100
+    max_pair_rotations: int = 40
     rotation_nms_deg: float = 2.0
     slide_range_m: float = 2.0
     slide_step_m: float = 0.1
-    slide_keep: int = 8
+    slide_keep: int = 6
     slide_grid_m: float = 0.25
-    coarse_points: int = 200
-    fine_stride: int = 8
+    coarse_points: int = 120
+    fine_stride: int = 10
     fine_candidates: int = 30
     depth_abs_m: float = 0.03
     depth_rel: float = 0.02
@@ -218,6 +218,18 @@ def _refit(R, t, n1, d1, n2, d2, w1, w2, app, gate: float, angle_deg: float, off
     return fit.R, fit.t
 
 
+def _unique_poses(R: np.ndarray, t: np.ndarray, rot_deg: float, trans_m: float) -> np.ndarray:
+    """Indices of the first pose in each cell of a (rotation vector, translation) grid of ``rot_deg``
+    degrees and ``trans_m`` metres: near-duplicate hypotheses (many plane tuples give the same pose)
+    are verified once."""
+    from scipy.spatial.transform import Rotation
+
+    key = np.concatenate([np.floor(np.degrees(Rotation.from_matrix(R).as_rotvec()) / rot_deg),
+                          np.floor(t / trans_m)], axis=1).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return np.sort(first)
+
+
 def _weights(planes: PlaneSet) -> np.ndarray:
     return planes.masks.sum(axis=(1, 2)).astype(np.float64) if planes.masks is not None else np.ones(len(planes))
 
@@ -253,9 +265,13 @@ def initial_pose(planes1: PlaneSet, planes2: PlaneSet, depth1: np.ndarray, depth
     fine = fine[valid]
     if not len(R) or not len(fine):
         return InitialPose(Pose.identity(), 0, len(fine), 0, "no-hypotheses")
+    keep = _unique_poses(R, t, 1.0, 0.02)
+    R, t = R[keep], t[keep]
     if o.refit:
         Rr, tr = _refit(R, t, n1, d1, n2, d2, w1, w2, app, o.appearance_gate, 10.0, 0.15)
         R, t = np.concatenate([R, Rr]), np.concatenate([t, tr])
+        keep = _unique_poses(R, t, 1.0, 0.02)
+        R, t = R[keep], t[keep]
     coarse = fine[np.linspace(0, len(fine) - 1, min(o.coarse_points, len(fine))).astype(np.int64)]
     score = depth_agreement(R, t, coarse, depth2, K, o.depth_abs_m, o.depth_rel)
     top = np.argsort(-score, kind="stable")[: o.fine_candidates]
