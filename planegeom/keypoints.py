@@ -275,7 +275,8 @@ def _fit_plane(f1: SiftFeatures, f2: SiftFeatures, sel1: np.ndarray, sel2: np.nd
     p1, p2 = f1.points[i1[pairs[:, 0]]], f2.points[i2[pairs[:, 1]]]
     H, inl = cv2.findHomography(p1, p2, cv2.USAC_MAGSAC, options.ransac_threshold_px,
                                 maxIters=options.ransac_max_iters, confidence=options.ransac_confidence)
-    if H is None or inl is None or int(inl.sum()) < options.min_inliers or not np.all(np.isfinite(H)):
+    if (H is None or inl is None or int(inl.sum()) < options.min_inliers or not np.all(np.isfinite(H))
+            or np.linalg.matrix_rank(H, tol=1e-9 * np.abs(H).max()) < 3):  # MAGSAC++ can return a singular H
         return PlaneMatch(np.zeros((0, 2)), np.zeros((0, 2)), None, len(pairs))
     keep = inl.ravel().astype(bool)
     return PlaneMatch(p1[keep], p2[keep], H, len(pairs))

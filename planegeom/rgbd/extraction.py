@@ -3,15 +3,17 @@
 Two segmenters, both Open3D's, on the camera points of every ``stride``-th pixel:
 
 * ``"patches"``: ``PointCloud.detect_planar_patches`` (Araújo and Oliveira's robust planar patch
-  detector on KNN normals); each patch's points are those inside its oriented box, largest patch first;
+  detector on KNN normals); a patch claims the points near its plane inside its oriented box widened
+  by ``box_margin``, each point going to the nearest claiming patch;
 * ``"ransac"``: ``PointCloud.segment_plane`` (RANSAC) run again on what is left, each plane's inliers
   split into 8-connected image regions (a plane's separate pieces become separate instances).
 
-Then every pixel of a ``refine_stride`` grid takes the label of its nearest grid cell (a cell with no
-plane takes a neighbour's), keeps it when it lies within ``distance_m + distance_rel * z`` of that
-plane, the planes are refitted to their pixels (least squares) and tested once more; planes with fewer
+Then every pixel of a ``refine_stride`` grid goes to the nearest of the planes found in its grid cell
+or the neighbouring cells, if it lies within ``distance_m + distance_rel * z`` of it; the planes are
+refitted to their pixels (least squares) and the pixels assigned once more, now within three times
+each plane's RMS distance (at least 5 mm) so that pixels of a neighbouring plane do not tilt it; planes with fewer
 than ``min_area_fraction`` of the pixels are dropped, and the label image is enlarged to full
-resolution for the masks. The result is a ``PlaneSet`` with (M, H, W) masks, largest plane first.
+resolution for the masks, where a pixel off its plane (a border) loses its label. The result is a ``PlaneSet`` with (M, H, W) masks, largest plane first.
 
 Open3D is imported inside the functions. ``detect_planar_patches`` fails (a Qhull error) on patches
 whose points are exactly coplanar, as clean synthetic depth gives; the points are therefore jittered
@@ -47,7 +49,8 @@ class PlaneExtractionOptions:
     largest (20); knn, normal_variance_deg, coplanarity_deg, outlier_ratio: ``detect_planar_patches``
     (Open3D's defaults, KNN 20 for the normals and the patches); ransac_distance_m, ransac_iterations:
     ``segment_plane``'s inlier distance (2 cm) and iterations (200); jitter_m: the seeded jitter of the
-    points before patch detection (10 µm); seed: the seed of the jitter and of Open3D's generator."""
+    points before patch detection (10 µm); box_margin: a patch claims points up to this fraction of
+    its box's size beyond it (0.1); seed: the seed of the jitter and of Open3D's generator."""
 
     method: str = "patches"
     stride: int = 8
@@ -63,6 +66,7 @@ class PlaneExtractionOptions:
     ransac_distance_m: float = 0.02
     ransac_iterations: int = 200
     jitter_m: float = 1e-5
+    box_margin: float = 0.1
     seed: int = 0
 
     def __post_init__(self):
@@ -72,7 +76,7 @@ class PlaneExtractionOptions:
         validate.integer(self.seed, "seed", minimum=0)
         for name in ("distance_m", "normal_variance_deg", "coplanarity_deg", "ransac_distance_m"):
             validate.finite_scalar(getattr(self, name), name, positive_only=True)
-        for name in ("distance_rel", "jitter_m"):
+        for name in ("distance_rel", "jitter_m", "box_margin"):
             validate.finite_scalar(getattr(self, name), name, nonneg=True)
         for name in ("min_area_fraction", "outlier_ratio"):
             v = validate.finite_scalar(getattr(self, name), name, positive_only=True)
@@ -111,15 +115,29 @@ def _segment_patches(X: np.ndarray, valid: np.ndarray, min_points: int, o: Plane
     patches = pc.detect_planar_patches(normal_variance_threshold_deg=o.normal_variance_deg,
                                        coplanarity_deg=o.coplanarity_deg, outlier_ratio=o.outlier_ratio,
                                        min_plane_edge_length=0.0, min_num_points=0, search_param=search)
+    # Open3D's patch boxes fit the patch's inliers tightly (tilted by the robust fit, too thin for
+    # the rest of the plane), so a patch claims the points within the inlier distance of its plane
+    # whose projection falls in its box widened by ``box_margin``; each point goes to the nearest claim.
+    tol = o.distance_m + o.distance_rel * pts[:, 2]
+    best = np.full(len(pts), np.inf)
+    owner = np.full(len(pts), -1, np.int64)
+    for i, p in enumerate(patches):
+        R, extent = np.asarray(p.R), np.asarray(p.extent, dtype=np.float64)
+        thin = int(np.argmin(extent))
+        local = (pts - np.asarray(p.center)) @ R
+        dist = np.abs(local[:, thin])
+        inside = np.ones(len(pts), bool)
+        for a in range(3):
+            if a != thin:
+                inside &= np.abs(local[:, a]) <= extent[a] / 2 + o.box_margin * extent[a] + o.distance_m
+        claim = inside & (dist < tol) & (dist < best)
+        best[claim], owner[claim] = dist[claim], i
+    counts = np.bincount(owner[owner >= 0], minlength=len(patches))
+    order = [i for i in np.argsort(-counts, kind="stable") if counts[i] >= min_points]
+    relabel = np.full(len(patches) + 1, -1, np.int32)
+    relabel[order] = np.arange(len(order), dtype=np.int32)
     labels = np.full(valid.size, -1, np.int32)
-    area = [float(np.prod(np.sort(np.asarray(p.extent))[1:])) for p in patches]
-    k = 0
-    for i in np.argsort(-np.array(area), kind="stable"):
-        inside = np.asarray(patches[i].get_point_indices_within_bounding_box(pc.points), dtype=np.int64)
-        inside = inside[labels[where[inside]] < 0]
-        if len(inside) >= min_points:
-            labels[where[inside]] = k
-            k += 1
+    labels[where] = relabel[owner]
     return labels.reshape(valid.shape)
 
 
@@ -173,24 +191,32 @@ def extract_planes(frame: RGBDFrame, options: PlaneExtractionOptions = PlaneExtr
     if M == 0:
         return empty
     normals, offsets, _, _ = fit_labelled_planes(Xg.reshape(-1, 3), grid.ravel(), M)
-    # A grid cell without a plane takes a neighbour's label (plane borders), then the finer grid is
-    # labelled by its nearest cell.
-    nearby = cv2.dilate(grid.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)
-    grid = np.where(grid < 0, nearby, grid)
+    # Each plane may claim the pixels of its grid cells and of their neighbours (its borders); a pixel
+    # goes to the claiming plane it is nearest to, within the tolerance.
     Xr, vr = lift_depth(frame.depth, frame.K, o.refine_stride)
-    nearest = cv2.resize(grid, (vr.shape[1], vr.shape[0]), interpolation=cv2.INTER_NEAREST)
-    k = np.maximum(nearest, 0)
-    tol = o.distance_m + o.distance_rel * Xr[..., 2]
-    for _ in range(2):
-        dist = np.abs(np.einsum("hwi,hwi->hw", Xr, normals[k]) - offsets[k])
-        label = np.where((nearest >= 0) & vr & (dist < tol), nearest, -1).astype(np.int32)
+    size = (vr.shape[1], vr.shape[0])
+    kernel = np.ones((3, 3), np.uint8)
+    claims = np.stack([cv2.resize(cv2.dilate((grid == k).astype(np.uint8), kernel), size,
+                                  interpolation=cv2.INTER_NEAREST) for k in range(M)]).astype(bool)
+    tol = np.broadcast_to(o.distance_m + o.distance_rel * Xr[..., 2], (M,) + vr.shape)
+    for it in range(2):
+        dist = np.abs(np.einsum("hwi,mi->mhw", Xr, normals) - offsets[:, None, None])
+        if it:  # the second pass keeps a plane's pixels within 3 sigma of it (at least 5 mm)
+            tol = np.minimum(tol, np.maximum(3.0 * rms, 0.005)[:, None, None])
+        dist = np.where(claims & vr & (dist < tol), dist, np.inf)
+        nearest = np.argmin(dist, axis=0)
+        label = np.where(np.isfinite(np.min(dist, axis=0)), nearest, -1).astype(np.int32)
         normals, offsets, sizes, rms = fit_labelled_planes(Xr.reshape(-1, 3), label.ravel(), M)
     keep = np.flatnonzero(sizes >= max(3, o.min_area_fraction * vr.size))
     keep = keep[np.argsort(-sizes[keep], kind="stable")][: o.max_planes]
     if len(keep) == 0:
         return empty
     full = cv2.resize(label, (W, H), interpolation=cv2.INTER_NEAREST)
-    full[frame.depth <= 0] = -1
+    # at full resolution a pixel keeps its label only when it lies on that plane (plane borders)
+    X, valid = lift_depth(frame.depth, frame.K)
+    k = np.maximum(full, 0)
+    on_plane = np.abs(np.einsum("hwi,hwi->hw", X, normals[k]) - offsets[k]) < o.distance_m + o.distance_rel * X[..., 2]
+    full[~(valid & on_plane)] = -1
     masks = full[None] == keep[:, None, None]
     order = np.argsort(-masks.sum(axis=(1, 2)), kind="stable")
     keep, masks = keep[order], masks[order]

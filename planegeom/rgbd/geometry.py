@@ -53,14 +53,16 @@ def fit_labelled_planes(points: np.ndarray, labels: np.ndarray, count: int):
 
 
 def depth_agreement(R: np.ndarray, t: np.ndarray, points1: np.ndarray, depth2: np.ndarray, K: np.ndarray,
-                    abs_tol: float, rel_tol: float) -> np.ndarray:
-    """How many of view 1's points each pose puts onto view 2's depth: (B,) int.
+                    abs_tol: float, rel_tol: float, violation_weight: float = 1.0) -> np.ndarray:
+    """Depth consistency of candidate poses: view-1 points put onto view 2's depth minus
+    ``violation_weight`` times those put in front of it, (B,) float.
 
     R: (B, 3, 3), t: (B, 3) candidate poses ``cam2_from_cam1``; points1: (P, 3) camera-1 points;
-    depth2: (H, W) metres (0 = none); K: (3, 3) intrinsics of view 2. A point agrees when it lands in
-    front of camera 2, inside the image, on a pixel with depth, and its z differs from that depth by
-    less than ``abs_tol + rel_tol * z``. (Depth-consistency verification, as in dense RGB-D
-    registration; the count rewards overlap as well as accuracy.)
+    depth2: (H, W) metres (0 = none); K: (3, 3) intrinsics of view 2. A point lands when it is in front
+    of camera 2, inside the image, on a pixel with depth D; it agrees when ``|z - D| < abs_tol +
+    rel_tol * z`` and violates free space when it is nearer than D by more than that (camera 2 would
+    not see what it sees there); a point behind D is hidden and counts for nothing. The score rewards
+    overlap as well as accuracy, and a pose that slides structures into the open is penalised.
     """
     H, W = depth2.shape
     # float32 is ample for pixel positions and centimetre tolerances, and halves the memory traffic.
@@ -75,5 +77,8 @@ def depth_agreement(R: np.ndarray, t: np.ndarray, points1: np.ndarray, depth2: n
     inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
     flat = np.where(inside, v * W + u, 0).astype(np.int64)
     D = depth2.astype(np.float32, copy=False).ravel()[flat]
-    ok = inside & (D > 0) & (np.abs(D - z) < abs_tol + rel_tol * z)
-    return ok.sum(axis=1)
+    tol = abs_tol + rel_tol * z
+    seen = inside & (D > 0)
+    agree = seen & (np.abs(D - z) < tol)
+    in_front = seen & (z < D - tol)  # it would hide what camera 2 sees there: free-space violation
+    return agree.sum(axis=1) - violation_weight * in_front.sum(axis=1)

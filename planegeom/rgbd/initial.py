@@ -19,8 +19,10 @@ and degrees, so the pose is searched among plane correspondences (a hypothesise-
 3. **Refit**: each hypothesis is refitted by the weighted closed form (``relpose_closed_form``) on the
    planes it matches (within 10 degrees and 15 cm, mutual), anchored at itself where they leave
    directions free; both the hypothesis and its refit compete.
-4. **Verification** by depth agreement (``depth_agreement``: points of view 1 that land on view 2's
-   depth within ``depth_abs_m + depth_rel * z``): all on ``coarse_points`` points, the best
+4. **Verification** by depth consistency (``depth_agreement``: points of view 1 that land on view 2's
+   depth within ``depth_abs_m + depth_rel * z``, minus ``violation_weight`` times those that land in
+   front of it): all on
+   ``coarse_points`` points, the best
    ``fine_candidates`` refitted again (5 degrees, 8 cm) and scored on every ``fine_stride``-th pixel.
 
 Returns the best pose; the refiners then refine it on the matched planes (and pixels).
@@ -49,7 +51,10 @@ __all__ = ["InitialPoseOptions", "InitialPose", "initial_pose"]
 class InitialPoseOptions:
     """The search of the module docstring. Tolerances follow the noise of planes fitted to depth
     (normals within a few degrees, offsets within a few centimetres) and of the depth itself (3 cm
-    + 2 % of the depth); the counts bound the search to tens of milliseconds."""
+    + 2 % of the depth); a point seen through a surface counts ``violation_weight`` = 4 against a pose
+    (strong evidence of a wrong pose, while agreement also grows with mere overlap: a slide along two
+    walls that widens the overlap would otherwise win); the counts bound the search to tens of
+    milliseconds."""
 
     triplet_planes: int = 10
     pair_planes: int = 14
@@ -70,6 +75,7 @@ class InitialPoseOptions:
     fine_candidates: int = 30
     depth_abs_m: float = 0.03
     depth_rel: float = 0.02
+    violation_weight: float = 4.0
     refit: bool = True
 
     def __post_init__(self):
@@ -79,7 +85,7 @@ class InitialPoseOptions:
         for name in ("angle_tol_deg", "offset_tol_m", "min_triplet_det", "slide_range_m", "slide_step_m",
                      "slide_grid_m", "depth_abs_m"):
             validate.finite_scalar(getattr(self, name), name, positive_only=True)
-        for name in ("min_pair_angle_deg", "appearance_gate", "rotation_nms_deg", "depth_rel"):
+        for name in ("min_pair_angle_deg", "appearance_gate", "rotation_nms_deg", "depth_rel", "violation_weight"):
             validate.finite_scalar(getattr(self, name), name, nonneg=True)
         if not isinstance(self.refit, bool):
             raise ValueError(f"refit: expected a bool, got {self.refit!r}")
@@ -88,11 +94,10 @@ class InitialPoseOptions:
 @dataclass(frozen=True, eq=False)
 class InitialPose:
     """pose: the chosen ``cam2_from_cam1`` (the identity with status "no-hypotheses" when no two planes
-    of the views can correspond); agreement: view-1 points on view 2's depth under it, of ``points``
-    tested; hypotheses: how many poses were verified; status: "ok" or "no-hypotheses"."""
+    of the views can correspond); agreement: its ``depth_agreement`` score on ``points`` view-1 points; hypotheses: how many poses were verified; status: "ok" or "no-hypotheses"."""
 
     pose: Pose
-    agreement: int
+    agreement: float
     points: int
     hypotheses: int
     status: str = "ok"
@@ -137,17 +142,21 @@ def _triplet_hypotheses(n1, d1, n2, d2, w1, app, o: InitialPoseOptions):
     t1 = t1[np.abs(np.linalg.det(n1[t1])) > o.min_triplet_det] if len(t1) else t1
     t2 = t2[np.abs(np.linalg.det(n2[t2])) > o.min_triplet_det] if len(t2) else t2
     if not len(t1) or not len(t2):
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return _none()
     I, J = _agreeing(t1, t2, _angles(n1, t1), _angles(n2, t2), app, o)
     if not len(I):
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return _none()
     A, B = n1[t1[I]], n2[t2[J]]
     R = relpose_rotation_from_normals(A, B).R
     t = np.linalg.solve(np.einsum("hij,hkj->hki", R, A), (d2[t2[J]] - d1[t1[I]])[..., None])[..., 0]
     if len(R) > o.max_triplet_hypotheses:
         keep = np.argsort(-_agreement(R, t, n1, d1, n2, d2, w1, app, o), kind="stable")[: o.max_triplet_hypotheses]
         R, t = R[keep], t[keep]
-    return R, t
+    return R, t, np.zeros_like(t)
+
+
+def _none():
+    return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3))
 
 
 def _distinct(R: np.ndarray, order: np.ndarray, min_deg: float, count: int) -> np.ndarray:
@@ -167,16 +176,16 @@ def _pair_hypotheses(n1, d1, n2, d2, w1, app, o: InitialPoseOptions):
     p1 = _tuples(min(o.pair_planes, len(n1)), 2, False)
     p2 = _tuples(min(o.pair_planes, len(n2)), 2, True)
     if not len(p1) or not len(p2):
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return _none()
     a1, a2 = _angles(n1, p1), _angles(n2, p2)
     lo, hi = o.min_pair_angle_deg, 180.0 - o.min_pair_angle_deg
     p1, a1 = p1[(a1[:, 0] > lo) & (a1[:, 0] < hi)], a1[(a1[:, 0] > lo) & (a1[:, 0] < hi)]
     p2, a2 = p2[(a2[:, 0] > lo) & (a2[:, 0] < hi)], a2[(a2[:, 0] > lo) & (a2[:, 0] < hi)]
     if not len(p1) or not len(p2):
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return _none()
     I, J = _agreeing(p1, p2, a1, a2, app, o)
     if not len(I):
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+        return _none()
     A, B = n1[p1[I]], n2[p2[J]]
     R = relpose_rotation_from_normals(A, B).R
     nw = np.einsum("hij,hkj->hki", R, A)
@@ -195,10 +204,16 @@ def _pair_hypotheses(n1, d1, n2, d2, w1, app, o: InitialPoseOptions):
     normal_ok = (np.einsum("hmi,ki->hmk", nw, n2) > np.cos(np.radians(o.angle_tol_deg))) & (app[None] > o.appearance_gate)
     res = np.abs(dw[:, :, None, None] + along[:, :, None, None] * s - d2[None, None, :, None])
     votes = (w1[None, :, None] * (normal_ok[..., None] & (res < o.offset_tol_m)).any(axis=2)).sum(axis=1)
-    best = s[np.argsort(-votes, axis=1, kind="stable")[:, : o.slide_keep]]
     grid = np.arange(-o.slide_range_m, o.slide_range_m + 1e-9, o.slide_grid_m)
-    slides = np.concatenate([best, np.broadcast_to(grid, (len(R), len(grid)))], axis=1)
-    return np.repeat(R, slides.shape[1], axis=0), (t0[:, None] + slides[..., None] * u[:, None]).reshape(-1, 3)
+    slides = []
+    for v in votes:  # the best-voted slides (those with a vote), then the grid
+        best = np.argsort(-v, kind="stable")[: o.slide_keep]
+        slides.append(np.concatenate([s[best][v[best] > 0], grid]))
+    count = np.array([len(x) for x in slides])
+    along_u = np.concatenate(slides)
+    R_out = np.repeat(R, count, axis=0)
+    u_out = np.repeat(u, count, axis=0)
+    return R_out, np.repeat(t0, count, axis=0) + along_u[:, None] * u_out, u_out
 
 
 def _refit(R, t, n1, d1, n2, d2, w1, w2, app, gate: float, angle_deg: float, offset_m: float):
@@ -259,26 +274,31 @@ def initial_pose(planes1: PlaneSet, planes2: PlaneSet, depth1: np.ndarray, depth
         app = np.ones((len(n1), len(n2)))
     sw1 = np.sqrt(w1)
     parts = [_triplet_hypotheses(n1, d1, n2, d2, sw1, app, o), _pair_hypotheses(n1, d1, n2, d2, sw1, app, o)]
-    R = np.concatenate([p[0] for p in parts])
-    t = np.concatenate([p[1] for p in parts])
+    R, t, u = (np.concatenate([p[k] for p in parts]) for k in range(3))
     fine, valid = lift_depth(depth1, K, o.fine_stride)
     fine = fine[valid]
     if not len(R) or not len(fine):
-        return InitialPose(Pose.identity(), 0, len(fine), 0, "no-hypotheses")
+        return InitialPose(Pose.identity(), 0.0, len(fine), 0, "no-hypotheses")
     keep = _unique_poses(R, t, 1.0, 0.02)
-    R, t = R[keep], t[keep]
+    R, t, u = R[keep], t[keep], u[keep]
     if o.refit:
         Rr, tr = _refit(R, t, n1, d1, n2, d2, w1, w2, app, o.appearance_gate, 10.0, 0.15)
-        R, t = np.concatenate([R, Rr]), np.concatenate([t, tr])
+        R, t, u = np.concatenate([R, Rr]), np.concatenate([t, tr]), np.concatenate([u, u])
         keep = _unique_poses(R, t, 1.0, 0.02)
-        R, t = R[keep], t[keep]
+        R, t, u = R[keep], t[keep], u[keep]
     coarse = fine[np.linspace(0, len(fine) - 1, min(o.coarse_points, len(fine))).astype(np.int64)]
-    score = depth_agreement(R, t, coarse, depth2, K, o.depth_abs_m, o.depth_rel)
+    score = depth_agreement(R, t, coarse, depth2, K, o.depth_abs_m, o.depth_rel, o.violation_weight)
     top = np.argsort(-score, kind="stable")[: o.fine_candidates]
-    Rf, tf = R[top], t[top]
+    Rf, tf, uf = R[top], t[top], u[top]
+    # Two-plane hypotheses come on a slide grid: each is moved along its line to the best of a finer grid.
+    steps = np.arange(-o.slide_grid_m / 2, o.slide_grid_m / 2 + 1e-9, o.slide_step_m / 4)
+    moved = tf[:, None] + steps[None, :, None] * uf[:, None]
+    sc = depth_agreement(np.repeat(Rf, len(steps), axis=0), moved.reshape(-1, 3), coarse, depth2, K, o.depth_abs_m,
+                         o.depth_rel, o.violation_weight).reshape(len(tf), len(steps))
+    tf = moved[np.arange(len(tf)), np.argmax(sc, axis=1)]
     if o.refit:
         Rr, tr = _refit(Rf, tf, n1, d1, n2, d2, w1, w2, app, o.appearance_gate, 5.0, 0.08)
         Rf, tf = np.concatenate([Rf, Rr]), np.concatenate([tf, tr])
-    score = depth_agreement(Rf, tf, fine, depth2, K, o.depth_abs_m, o.depth_rel)
+    score = depth_agreement(Rf, tf, fine, depth2, K, o.depth_abs_m, o.depth_rel, o.violation_weight)
     b = int(np.argmax(score))
-    return InitialPose(Pose(Rf[b], tf[b]), int(score[b]), len(fine), len(R))
+    return InitialPose(Pose(Rf[b], tf[b]), float(score[b]), len(fine), len(R))
