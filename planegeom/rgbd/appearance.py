@@ -23,15 +23,17 @@ __all__ = ["HistogramOptions", "colour_histograms", "appearance_affinity"]
 @dataclass(frozen=True)
 class HistogramOptions:
     """hue_bins, saturation_bins: the 2-D histogram's bins (8 x 4: coarse enough to be stable across
-    views, fine enough to separate wood from paint); min_pixels: masks with fewer pixels get a
-    uniform histogram (no information)."""
+    views, fine enough to separate wood from paint); min_pixels: masks with fewer (counted) pixels
+    get a uniform histogram (no information); pixel_step: every 2nd row and column is counted (a
+    quarter of the work; a histogram of thousands of pixels hardly changes)."""
 
     hue_bins: int = 8
     saturation_bins: int = 4
     min_pixels: int = 20
+    pixel_step: int = 2
 
     def __post_init__(self):
-        for name in ("hue_bins", "saturation_bins", "min_pixels"):
+        for name in ("hue_bins", "saturation_bins", "min_pixels", "pixel_step"):
             validate.integer(getattr(self, name), name, minimum=1)
 
 
@@ -51,6 +53,8 @@ def colour_histograms(image: np.ndarray, masks: np.ndarray, options: HistogramOp
     code = (hsv[..., 0].astype(np.int64) * hb // 180) * sb + hsv[..., 1].astype(np.int64) * sb // 256
     D = hb * sb
     out = np.full((len(m), D), 1.0 / np.sqrt(D))
+    step = options.pixel_step
+    code, m = code[::step, ::step], m[:, ::step, ::step]
     for k in range(len(m)):  # masks may overlap: each pixel counts for every mask it is in
         hist = np.bincount(code[m[k]], minlength=D).astype(np.float64)
         if hist.sum() >= options.min_pixels:

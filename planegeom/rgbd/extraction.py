@@ -3,7 +3,7 @@
 Two segmenters, both Open3D's, on the camera points of every ``stride``-th pixel:
 
 * ``"patches"``: ``PointCloud.detect_planar_patches`` (Araújo and Oliveira's robust planar patch
-  detector on KNN normals); a patch claims the points near its plane inside its oriented box widened
+  detector) on normals from 5 x 5 windows of the grid (``grid_normals``); a patch claims the points near its plane inside its oriented box widened
   by ``box_margin``, each point going to the nearest claiming patch;
 * ``"ransac"``: ``PointCloud.segment_plane`` (RANSAC) run again on what is left, each plane's inliers
   split into 8-connected image regions (a plane's separate pieces become separate instances).
@@ -13,7 +13,8 @@ or the neighbouring cells, if it lies within ``distance_m + distance_rel * z`` o
 refitted to their pixels (least squares) and the pixels assigned once more, now within three times
 each plane's RMS distance (at least 5 mm) so that pixels of a neighbouring plane do not tilt it; planes with fewer
 than ``min_area_fraction`` of the pixels are dropped, and the label image is enlarged to full
-resolution for the masks, where a pixel off its plane (a border) loses its label. The result is a ``PlaneSet`` with (M, H, W) masks, largest plane first.
+resolution for the masks (on a grid of half the refinement step a pixel off its plane, at a border,
+loses its label first). The result is a ``PlaneSet`` with (M, H, W) masks, largest plane first.
 
 Open3D is imported inside the functions. ``detect_planar_patches`` fails (a Qhull error) on patches
 whose points are exactly coplanar, as clean synthetic depth gives; the points are therefore jittered
@@ -34,7 +35,7 @@ from ..planes import PlaneSet
 from .frames import RGBDFrame
 from .geometry import fit_labelled_planes, lift_depth
 
-__all__ = ["PlaneExtractionOptions", "PlaneExtraction", "extract_planes", "EXTRACTION_METHODS"]
+__all__ = ["PlaneExtractionOptions", "PlaneExtraction", "extract_planes", "grid_normals", "EXTRACTION_METHODS"]
 
 EXTRACTION_METHODS = ("patches", "ransac")
 
@@ -104,6 +105,31 @@ def _open3d():
     return open3d
 
 
+def grid_normals(X: np.ndarray, valid: np.ndarray, radius: int = 2) -> np.ndarray:
+    """Unit normals (h, w, 3) of a grid of camera points (h, w, 3): the least eigenvector of the
+    covariance of the valid points in each (2 radius + 1)^2 window (box-filtered moments), turned
+    towards the camera; (0, 0, -1) where fewer than 3 points. Replaces a KD-tree KNN search (Open3D's
+    ``estimate_normals``) by image filtering: the points of a depth image are already on a grid."""
+    import cv2
+
+    size = (2 * radius + 1, 2 * radius + 1)
+    w = valid.astype(np.float64)
+    P = np.where(valid[..., None], X, 0.0)
+    box = lambda a: cv2.boxFilter(a, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    n = box(w)
+    safe = np.maximum(n, 1.0)
+    mean = np.stack([box(P[..., i]) for i in range(3)], axis=-1) / safe[..., None]
+    cov = np.empty(X.shape[:2] + (3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[..., i, j] = cov[..., j, i] = box(P[..., i] * P[..., j]) / safe - mean[..., i] * mean[..., j]
+    _, V = np.linalg.eigh(cov)
+    normals = V[..., 0]
+    normals *= np.where(np.einsum("hwi,hwi->hw", normals, X) > 0, -1.0, 1.0)[..., None]
+    normals[n < 3] = (0.0, 0.0, -1.0)
+    return normals
+
+
 def _segment_patches(X: np.ndarray, valid: np.ndarray, min_points: int, o: PlaneExtractionOptions) -> np.ndarray:
     o3d = _open3d()
     pts = X[valid]
@@ -111,7 +137,7 @@ def _segment_patches(X: np.ndarray, valid: np.ndarray, min_points: int, o: Plane
     jitter = np.random.default_rng(o.seed).normal(0.0, o.jitter_m, pts.shape)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts + jitter))
     search = o3d.geometry.KDTreeSearchParamKNN(knn=o.knn)
-    pc.estimate_normals(search)
+    pc.normals = o3d.utility.Vector3dVector(grid_normals(X, valid)[valid])
     patches = pc.detect_planar_patches(normal_variance_threshold_deg=o.normal_variance_deg,
                                        coplanarity_deg=o.coplanarity_deg, outlier_ratio=o.outlier_ratio,
                                        min_plane_edge_length=0.0, min_num_points=0, search_param=search)
@@ -211,12 +237,16 @@ def extract_planes(frame: RGBDFrame, options: PlaneExtractionOptions = PlaneExtr
     keep = keep[np.argsort(-sizes[keep], kind="stable")][: o.max_planes]
     if len(keep) == 0:
         return empty
-    full = cv2.resize(label, (W, H), interpolation=cv2.INTER_NEAREST)
-    # at full resolution a pixel keeps its label only when it lies on that plane (plane borders)
-    X, valid = lift_depth(frame.depth, frame.K)
-    k = np.maximum(full, 0)
-    on_plane = np.abs(np.einsum("hwi,hwi->hw", X, normals[k]) - offsets[k]) < o.distance_m + o.distance_rel * X[..., 2]
-    full[~(valid & on_plane)] = -1
+    # On a grid of half the refinement step a pixel keeps its label only when it lies on that plane
+    # (plane borders); the masks are that label image enlarged to full resolution.
+    step = max(1, o.refine_stride // 2)
+    Xh, vh = lift_depth(frame.depth, frame.K, step)
+    half = cv2.resize(label, (vh.shape[1], vh.shape[0]), interpolation=cv2.INTER_NEAREST)
+    k = np.maximum(half, 0)
+    on_plane = np.abs(np.einsum("hwi,hwi->hw", Xh, normals[k]) - offsets[k]) < o.distance_m + o.distance_rel * Xh[..., 2]
+    half[~(vh & on_plane)] = -1
+    full = cv2.resize(half, (W, H), interpolation=cv2.INTER_NEAREST)
+    full[frame.depth <= 0] = -1
     masks = full[None] == keep[:, None, None]
     order = np.argsort(-masks.sum(axis=(1, 2)), kind="stable")
     keep, masks = keep[order], masks[order]

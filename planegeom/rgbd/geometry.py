@@ -6,21 +6,34 @@ poses ``cam2_from_cam1`` (X2 = R X1 + t); planes ``n . X = d`` with d > 0 (n fro
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-__all__ = ["lift_depth", "fit_labelled_planes", "depth_agreement"]
+__all__ = ["lift_depth", "pixel_rays_grid", "fit_labelled_planes", "depth_agreement"]
+
+
+@lru_cache(maxsize=16)
+def _rays(K_bytes: bytes, H: int, W: int, stride: int) -> np.ndarray:
+    K = np.frombuffer(K_bytes).reshape(3, 3)
+    v, u = np.mgrid[0:H:stride, 0:W:stride].astype(np.float64)
+    y = (v - K[1, 2]) / K[1, 1]
+    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    rays = np.stack([x, y, np.ones_like(x)], axis=-1)
+    rays.flags.writeable = False
+    return rays
+
+
+def pixel_rays_grid(K: np.ndarray, H: int, W: int, stride: int = 1) -> np.ndarray:
+    """Rays (h, w, 3) with z = 1 through every ``stride``-th pixel of an (H, W) image: K^-1 [u, v, 1] (cached)."""
+    return _rays(np.ascontiguousarray(K, dtype=np.float64).tobytes(), int(H), int(W), int(stride))
 
 
 def lift_depth(depth: np.ndarray, K: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Camera points (h, w, 3) of every ``stride``-th pixel (rows and columns from 0) and valid (h, w),
     True where the depth is positive: X = z K^-1 [u, v, 1]."""
-    H, W = depth.shape
-    v, u = np.mgrid[0:H:stride, 0:W:stride]
-    z = depth[v, u]
-    fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
-    y = (v - cy) / fy
-    x = (u - cx - s * y) / fx
-    return np.stack([x * z, y * z, z], axis=-1), z > 0
+    z = depth[::stride, ::stride]
+    return pixel_rays_grid(K, *depth.shape, stride) * z[..., None], z > 0
 
 
 def fit_labelled_planes(points: np.ndarray, labels: np.ndarray, count: int):

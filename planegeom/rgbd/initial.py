@@ -220,9 +220,12 @@ def _refit(R, t, n1, d1, n2, d2, w1, w2, app, gate: float, angle_deg: float, off
     """Each pose refitted by the weighted closed form on the planes it matches (mutual nearest within
     the tolerances), anchored at itself."""
     nw, dw = _warp(R, t, n1, d1)
-    angle = np.degrees(np.arccos(np.clip(np.einsum("hmi,ki->hmk", nw, n2), -1, 1)))
+    # 1 - cos grows as the squared angle: its ratio to the tolerance's stands in for angle / tolerance
+    bend = 1.0 - nw @ n2.T
+    bend_tol = 1.0 - np.cos(np.radians(angle_deg))
     off = np.abs(dw[:, :, None] - d2[None, None])
-    cost = np.where((angle < angle_deg) & (off < offset_m) & (app[None] > gate), angle / angle_deg + off / offset_m, np.inf)
+    cost = np.where((bend < bend_tol) & (off < offset_m) & (app[None] > gate),
+                    np.sqrt(bend / bend_tol) + off / offset_m, np.inf)
     j = np.argmin(cost, axis=2)
     best = np.take_along_axis(cost, j[..., None], axis=2)[..., 0]
     mutual = np.take_along_axis(np.argmin(cost, axis=1), j, axis=1) == np.arange(len(n1))[None]
