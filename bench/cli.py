@@ -78,7 +78,10 @@ def _rgbd(args) -> int:
 
     config = RGBDBenchConfig(dataset=args.dataset, out=args.out, refiners=tuple(args.refiners or DEFAULT_REFINERS),
                              method=args.method, baseline=not args.no_baseline, pairs=args.pairs, export=args.export)
-    run_and_print(config, progress=not args.quiet)
+    report = run_and_print(config, progress=not args.quiet)
+    from .rgbd import rgbd_headline
+
+    _save_record(args, "rgbd", rgbd_headline(report), report)
     return 0
 
 
@@ -261,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--pairs", type=_positive_int, help="at most this many pairs per dataset")
     rg.add_argument("--export", type=int, default=0, help="write the reconstructed scenes (PLY, PNG) of this many pairs per dataset")
     rg.add_argument("--no-baseline", action="store_true", help="skip Open3D's FPFH registration")
+    rg.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     rg.add_argument("--quiet", action="store_true", help="no progress lines")
     rg.set_defaults(func=_rgbd)
 

@@ -31,10 +31,11 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 import planegeom as pg
-from planegeom.io import atomic_write
+from planegeom.files import write_text
 from planegeom.rgbd import RGBDOptions, load_rgbd_pairs, match_planes, observe_frame, reconstruct_pair, rgbd_problem
 
-__all__ = ["RGBDBenchConfig", "DEFAULT_REFINERS", "run_rgbd_bench", "summarise", "format_rgbd", "run_and_print"]
+__all__ = ["RGBDBenchConfig", "DEFAULT_REFINERS", "run_rgbd_bench", "summarise", "format_rgbd", "run_and_print",
+           "rgbd_headline"]
 
 #: The refiners run by default: every core refiner without an upright prior (RGB-D pairs are not upright).
 DEFAULT_REFINERS = ("initial", "closed-form", "ransac-3pl", "oneplane-soft", "oneplane-maxscore", "nume-ref-2",
@@ -167,7 +168,7 @@ def run_rgbd_bench(config: RGBDBenchConfig, *, progress: bool = False) -> dict:
               "scene_ap": {k: v.ap() for k, v in ap.items()} if ap else None}
     if config.out:
         os.makedirs(config.out, exist_ok=True)
-        atomic_write(os.path.join(config.out, "rgbd.json"), json.dumps(report, indent=1, default=float).encode("utf-8"))
+        write_text(os.path.join(config.out, "rgbd.json"), json.dumps(report, indent=1, default=float), name="out")
     return report
 
 
@@ -247,6 +248,19 @@ def _best(report: dict) -> str:
         return report["config"]["refiners"][0]
     top = max(rows, key=lambda r: (r["success"], -r["rot_median_deg"]))
     return top["method"][len("planes + "):]
+
+
+def rgbd_headline(report: dict) -> dict[str, str]:
+    """The results-record headline: pairs, and success and median seconds of the best planar refiner and the baseline."""
+    rows = {r["method"]: r for r in report["summary"].get("all", [])}
+    best = _best(report)
+    out = {"pairs": str(len(report["pairs"]))}
+    for label, key in ((f"planes + {best}", f"planes + {best}"), (BASELINE, BASELINE)):
+        r = rows.get(key)
+        if r:
+            out[label] = (f"{r['success']}/{r['pairs']} within {SUCCESS_DEG:g} deg / {SUCCESS_M:g} m, "
+                          f"median {r['rot_median_deg']:.2f} deg / {r['trans_median_m']:.3f} m, {r['seconds_median']:.3f} s")
+    return out
 
 
 def run_and_print(config: RGBDBenchConfig, progress: bool = True) -> dict:

@@ -6,7 +6,7 @@
 * ``sparseplanes_json``: the SparsePlanes / PlaneFormers dataset JSON (pairs with ground-truth poses,
   masks and correspondences), read and written;
 * ``coco_masks``: COCO polygons and run-length encodings;
-* ``files``: atomic, reproducible writes and pickle-free npz reads.
+* ``files``: reproducible npz archives (written atomically) and pickle-free npz reads.
 
 ``file_format(path)`` tells the formats apart and ``load_pairs(path)`` reads either of the two above.
 The synthetic set format (``planegeom.synth.load_dataset``) is the data wing's, read there.
@@ -21,7 +21,7 @@ import os
 import zipfile
 
 from .coco_masks import mask_to_polygons, polygons_to_mask, rle_decode, rle_encode, segmentation_to_mask
-from .files import atomic_write, read_npz, write_npz
+from .files import read_npz, write_npz
 from .observations import FORMAT as OBSERVATIONS_FORMAT
 from .observations import ObservedPair, PairTruth, load_observations, save_observations
 from .sparseplanes_json import read_sparseplanes_json, write_sparseplanes_json
@@ -31,7 +31,7 @@ __all__ = [
     "ObservedPair", "PairTruth", "load_observations", "save_observations",
     "read_sparseplanes_json", "write_sparseplanes_json",
     "file_format", "load_pairs",
-    "atomic_write", "read_npz", "write_npz",
+    "read_npz", "write_npz",
     "mask_to_polygons", "polygons_to_mask", "rle_decode", "rle_encode", "segmentation_to_mask",
 ]
 

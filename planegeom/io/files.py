@@ -1,9 +1,9 @@
-"""Atomic, reproducible file writing and safe npz reading for the project's own file formats.
+"""Reproducible npz archives and safe npz reading for the project's own file formats.
 
-``atomic_write`` writes bytes to a temporary file beside the target and renames it over the target,
-so a reader never sees half a file. ``npz_bytes`` builds an npz archive whose bytes depend on the
-arrays alone: numpy's ``savez`` stamps the current time into every zip entry, so the same data would
-give different files. ``read_npz`` loads with ``allow_pickle=False`` and names the file in its errors.
+``npz_bytes`` builds an npz archive whose bytes depend on the arrays alone: numpy's ``savez`` stamps
+the current time into every zip entry, so the same data would give different files. ``write_npz``
+writes it atomically (``planegeom.files.atomic_write``). ``read_npz`` loads with ``allow_pickle=False``
+and names the file in its errors.
 """
 
 from __future__ import annotations
@@ -11,34 +11,16 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 import zipfile
 
 import numpy as np
 
-__all__ = ["atomic_write", "npz_bytes", "write_npz", "read_npz", "json_array", "json_from_array"]
+from ..files import atomic_write
+
+__all__ = ["npz_bytes", "write_npz", "read_npz", "json_array", "json_from_array"]
 
 #: The zip timestamp of every entry (the earliest a zip can hold), so archives are reproducible.
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
-
-
-def atomic_write(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise ValueError(f"path: the folder of {path!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
@@ -60,7 +42,9 @@ def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 def write_npz(path, arrays: dict[str, np.ndarray]) -> None:
     """``npz_bytes(arrays)`` written atomically to ``path``."""
-    atomic_write(path, npz_bytes(arrays))
+    data = npz_bytes(arrays)
+    with atomic_write(path, name="path") as f:
+        f.write(data)
 
 
 def read_npz(path, what: str) -> dict[str, np.ndarray]:

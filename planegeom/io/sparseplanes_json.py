@@ -40,7 +40,7 @@ from ..camera import MP3D_K
 from ..planes import PlaneSet
 from ..pose import Pose
 from .coco_masks import mask_to_polygons, rle_encode, segmentation_to_mask
-from .files import atomic_write
+from ..files import atomic_write, check_output_path, write_text
 from .observations import ObservedPair, PairTruth
 
 __all__ = ["read_sparseplanes_json", "write_sparseplanes_json", "POSE_AGREEMENT_TOL"]
@@ -224,7 +224,7 @@ def write_sparseplanes_json(path, pairs: Sequence[ObservedPair], cameras: Sequen
     (exact) or "polygon" (outer boundaries; holes fill in). Images, when a pair has them, are written
     as PNG files in ``<stem>_images/`` beside the JSON. Every file is written atomically.
     """
-    path = os.fspath(path)
+    path = os.fspath(check_output_path(path, "path"))
     validate.option(masks, "masks", ("rle", "polygon"))
     pairs = list(pairs)
     if cameras is not None and len(cameras) != len(pairs):
@@ -270,6 +270,7 @@ def write_sparseplanes_json(path, pairs: Sequence[ObservedPair], cameras: Sequen
         os.makedirs(os.path.join(folder, os.path.dirname(images[0][0])), exist_ok=True)
         for name, img in images:
             ok, buf = cv2.imencode(".png", img if img.ndim == 2 else img[..., ::-1])
-            atomic_write(os.path.join(folder, name), buf.tobytes())
+            with atomic_write(os.path.join(folder, name), name="path") as f:
+                f.write(buf.tobytes())
     doc = {"info": info or "planegeom", "categories": [{"id": 0, "name": "plane"}], "data": data}
-    atomic_write(path, json.dumps(doc).encode("utf-8"))
+    write_text(path, json.dumps(doc), name="path")
