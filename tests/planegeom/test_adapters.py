@@ -250,3 +250,25 @@ def test_planes_to_nd_bad_normals(n):
 def test_planes_to_nd_bad_offsets(d):
     with pytest.raises(ValueError, match="^offsets"):
         planes_to_nd(I3[:2], d)
+
+
+def test_habitat_cameras_flip_only_the_camera_axes():
+    from planegeom import quat_wxyz_to_matrix
+    from planegeom.adapters import camera_from_habitat, camera_to_habitat
+
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    pos = rng.normal(size=(5, 3))
+    cams = camera_from_habitat(pos, q)
+    assert cams.shape == (5,)
+    # a point on the Habitat camera's -z axis (in front of it) is in front of the OpenCV camera (+z)
+    R_h = quat_wxyz_to_matrix(q)
+    ahead = pos + np.einsum("bij,j->bi", R_h, [0.0, 0.0, -2.0])
+    local = np.einsum("bji,bj->bi", cams.R, ahead - cams.t)
+    np.testing.assert_allclose(local, np.tile([0.0, 0.0, 2.0], (5, 1)), atol=1e-12)
+    back_pos, back_q = camera_to_habitat(cams)
+    np.testing.assert_allclose(back_pos, pos)
+    np.testing.assert_allclose(np.abs(np.einsum("bi,bi->b", back_q, q)), 1.0, atol=1e-12)
+    with pytest.raises(ValueError, match="world_from_cam: expected a Pose"):
+        camera_to_habitat(np.eye(4))
