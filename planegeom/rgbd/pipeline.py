@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import validate
 from ..planes import PlaneSet
 from ..pose import Pose
 from ..problem import PairProblem
@@ -79,22 +80,30 @@ def observe_frame(frame: RGBDFrame, options: RGBDOptions = RGBDOptions()) -> Obs
     return ObservedFrame(frame, planes, ext, time.perf_counter() - start)
 
 
-def rgbd_problem(frame1, frame2, options: RGBDOptions = RGBDOptions(), *, initial: Pose | None = None) -> RGBDPairResult:
+def rgbd_problem(frame1, frame2, options: RGBDOptions = RGBDOptions(), *, initial: Pose | None = None,
+                 threads: int = 1) -> RGBDPairResult:
     """The ``PairProblem`` of two RGB-D frames (or ``ObservedFrame``s, to reuse a frame's planes).
 
-    initial: a ``cam2_from_cam1`` to start from instead of ``initial_pose``'s. Both frames must share
-    the intrinsics (a ``PairProblem`` has one K).
+    initial: a ``cam2_from_cam1`` to start from instead of ``initial_pose``'s; threads: 2 extracts the
+    two frames' planes at once (the same result). Both frames must share the intrinsics (a
+    ``PairProblem`` has one K).
     """
     if not isinstance(options, RGBDOptions):
         raise ValueError(f"options: expected RGBDOptions, got {type(options).__name__}")
-    views = []
+    validate.integer(threads, "threads", minimum=1)
     for name, f in (("frame1", frame1), ("frame2", frame2)):
-        if isinstance(f, RGBDFrame):
-            f = observe_frame(f, options)
-        if not isinstance(f, ObservedFrame):
+        if not isinstance(f, (RGBDFrame, ObservedFrame)):
             raise ValueError(f"{name}: expected an RGBDFrame or an ObservedFrame, got {type(f).__name__}")
-        views.append(f)
-    v1, v2 = views
+    todo = [f for f in (frame1, frame2) if isinstance(f, RGBDFrame)]
+    if len(todo) == 2 and threads > 1:
+        # Open3D and numpy release the GIL in their loops: the two frames' planes in two threads
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(2) as pool:
+            done = dict(zip((id(f) for f in todo), pool.map(lambda f: observe_frame(f, options), todo)))
+    else:
+        done = {id(f): observe_frame(f, options) for f in todo}
+    v1, v2 = (done[id(f)] if isinstance(f, RGBDFrame) else f for f in (frame1, frame2))
     if not np.array_equal(v1.frame.K, v2.frame.K):
         raise ValueError("frame1, frame2: the frames have different intrinsics K")
     seconds = {"planes1": v1.seconds, "planes2": v2.seconds}

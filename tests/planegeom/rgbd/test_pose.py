@@ -122,3 +122,13 @@ def test_bad_inputs(views):
         rgbd_problem(v1, "view")
     with pytest.raises(ValueError, match="initial: expected an unbatched Pose"):
         rgbd_problem(v1, v2, initial=np.eye(3))
+
+
+def test_two_threads_give_the_same_problem():
+    (f1, _), (f2, _) = room.frame(CAM1), room.frame(CAM2)
+    a, b = rgbd_problem(f1, f2), rgbd_problem(f1, f2, threads=2)
+    np.testing.assert_array_equal(a.problem.matches, b.problem.matches)
+    np.testing.assert_array_equal(a.problem.initial.R, b.problem.initial.R)
+    np.testing.assert_array_equal(a.problem.planes2.masks, b.problem.planes2.masks)
+    with pytest.raises(ValueError, match="threads"):
+        rgbd_problem(f1, f2, threads=0)
