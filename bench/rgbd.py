@@ -242,8 +242,11 @@ def format_rgbd(report: dict) -> str:
 
 
 def _best(report: dict) -> str:
-    """The refiner with the most successes over all pairs (then the lowest median rotation error)."""
+    """The refiner (other than "initial", when others ran) with the most successes over all pairs, then
+    the lowest median rotation error."""
     rows = [r for r in report["summary"].get("all", []) if r["method"].startswith("planes + ") and "GT-pose" not in r["method"]]
+    if len(rows) > 1:
+        rows = [r for r in rows if r["method"] != "planes + initial"]
     if not rows:
         return report["config"]["refiners"][0]
     top = max(rows, key=lambda r: (r["success"], -r["rot_median_deg"]))
