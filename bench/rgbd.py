@@ -13,7 +13,7 @@ Per pair it records the planes found per view, the matches, how many of them the
 confirms, the pose errors (rotation in degrees, translation in metres, as the paper) and the seconds:
 for the planar path, both frames' plane extraction, the initial pose, the matching and the refiner
 (each frame is extracted once and its time counted in every pair that uses it, as a pair alone would
-pay it); for the baseline the whole registration. The reconstruction's agreement with the one the
+pay it); for the baseline the whole registration; one untimed warm-up of each runs first. The reconstruction's agreement with the one the
 ground-truth pose gives is the mean distance (m) between the view-1 plane points placed in camera 2 by
 the estimated and by the ground-truth pose (every 8th mask pixel lifted onto its plane); with
 ``planegeom.reconstruct`` present, also the plane AP of the estimated scene against the GT-pose scene.
@@ -120,6 +120,11 @@ def run_rgbd_bench(config: RGBDBenchConfig, *, progress: bool = False) -> dict:
     if config.baseline:
         from baselines.open3d_fpfh import fpfh_registration
     observed, records, skipped, counts, ap = {}, [], [], {}, {}
+    first = next((p for p in pairs if not p.missing), None)
+    if first is not None:  # warm-up, untimed: the first calls pay for imports and library set-up
+        observe_frame(first.frame1, options)
+        if config.baseline:
+            fpfh_registration(first.frame1, first.frame2)
     for p in pairs:
         if p.missing:
             skipped.append({"dataset": p.dataset, "pair": p.name, "reason": p.missing})
