@@ -48,7 +48,7 @@ class PlaneExtractionOptions:
     to its plane within 2 cm + 1 % of its depth (about a Kinect's depth noise at 2 to 3 m); min_area_fraction: smaller
     planes are dropped (0.4 % of the frame, 1,229 pixels at 640 x 480); max_planes: at most this many, the
     largest (20); knn, normal_variance_deg, coplanarity_deg, outlier_ratio: ``detect_planar_patches``
-    (Open3D's defaults, KNN 20 for the normals and the patches); ransac_distance_m, ransac_iterations:
+    (Open3D's defaults; its neighbour search takes the 20 nearest points); ransac_distance_m, ransac_iterations:
     ``segment_plane``'s inlier distance (2 cm) and iterations (200); jitter_m: the seeded jitter of the
     points before patch detection (10 µm); box_margin: a patch claims points up to this fraction of
     its box's size beyond it (0.1); seed: the seed of the jitter and of Open3D's generator."""

@@ -53,8 +53,8 @@ class InitialPoseOptions:
     (normals within a few degrees, offsets within a few centimetres) and of the depth itself (3 cm
     + 2 % of the depth); a point seen through a surface counts ``violation_weight`` = 4 against a pose
     (strong evidence of a wrong pose, while agreement also grows with mere overlap: a slide along two
-    walls that widens the overlap would otherwise win); the counts bound the search to tens of
-    milliseconds."""
+    walls that widens the overlap would otherwise win); the counts bound the search (about a tenth
+    of a second per pair on a busy two-core machine)."""
 
     triplet_planes: int = 10
     pair_planes: int = 14
