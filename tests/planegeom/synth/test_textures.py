@@ -121,7 +121,7 @@ def test_make_texture_validation():
 
 # The RGB renderer --------------------------------------------------------------------------------
 
-render = pytest.importorskip("planegeom.render")
+render = pytest.importorskip("planegeom.synth.render")
 open3d = pytest.importorskip("open3d")
 cv2 = pytest.importorskip("cv2")
 
