@@ -17,6 +17,7 @@ import torch
 from planegeom.adapters import planes_to_nd, pose_to_official
 from planegeom.pose import Pose
 from planegeom.problem import PairProblem
+from planegeom.templates import top1_poses
 
 from .checkpoint import SHIPPED_WEIGHTS, load_weights
 
@@ -26,15 +27,7 @@ __all__ = ["match_problems"]
 def _start_poses(problems, from_template: bool) -> Pose:
     if not from_template:
         return Pose.trusted(np.stack([p.initial.R for p in problems]), np.stack([p.initial.t for p in problems]))
-    from planegeom.templates import load_templates
-
-    poses = []
-    for i, p in enumerate(problems):
-        if p.template_probs is None:
-            raise ValueError(f"problems: item {i} has no template_probs to take the top-1 template from")
-        rot, trans = p.template_probs
-        poses.append(load_templates(p.template_set).pose(int(np.argmax(rot)), int(np.argmax(trans))))
-    return Pose.trusted(np.stack([q.R for q in poses]), np.stack([q.t for q in poses]))
+    return top1_poses(problems)
 
 
 def match_problems(problems, *, from_template: bool = False, weights=None, batch_size: int = 64) -> list[np.ndarray]:

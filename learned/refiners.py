@@ -206,15 +206,9 @@ class NopeSACClsRefiner(NopeSACRefiner):
     requires = frozenset({"template_probs"})
 
     def _initial_poses(self, problems) -> Pose:
-        from planegeom.templates import load_templates
+        from planegeom.templates import top1_poses
 
-        poses = []
-        for i, p in enumerate(problems):
-            if p.template_probs is None:
-                raise ValueError(f"problems: item {i} has no template_probs; nopesac-cls starts from the top-1 template")
-            rot, trans = p.template_probs
-            poses.append(load_templates(p.template_set).pose(int(np.argmax(rot)), int(np.argmax(trans))))
-        return Pose.trusted(np.stack([q.R for q in poses]), np.stack([q.t for q in poses]))
+        return top1_poses(problems)
 
 
 NopeSACSoftRefiner = _make("soft", "soft", "NopeSACSoftRefiner")

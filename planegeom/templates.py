@@ -25,7 +25,7 @@ from .adapters import _flip_pose, pose_from_official
 from .pose import Pose
 from .rotations import _quat_wxyz_of
 
-__all__ = ["PoseTemplates", "load_templates", "TEMPLATE_SETS"]
+__all__ = ["PoseTemplates", "load_templates", "top1_poses", "TEMPLATE_SETS"]
 
 TEMPLATE_SETS = ("mp3d", "scannet")
 _FILE = Path(__file__).with_name("data") / "pose_templates.json"
@@ -139,3 +139,18 @@ def load_templates(name: str) -> PoseTemplates:
         n_training_samples=int(rot["n_training_samples"]),
         spherical_rotations=rot["estimator"].startswith("SphericalKMeans"),
     )
+
+
+def top1_poses(problems) -> Pose:
+    """(B,) the pose of each problem's top-1 templates: the rotation and the translation centres with the
+    largest probabilities of its classifier (``PairProblem.template_probs``, chosen independently, as
+    SparsePlanes' classification head does), from ``load_templates(problem.template_set)``."""
+    problems = list(problems)
+    R, t = np.zeros((len(problems), 3, 3)), np.zeros((len(problems), 3))
+    for i, p in enumerate(problems):
+        if p.template_probs is None:
+            raise ValueError(f"problems: item {i} has no template_probs to take the top-1 template from")
+        rot, trans = p.template_probs
+        pose = load_templates(p.template_set).pose(int(np.argmax(rot)), int(np.argmax(trans)))
+        R[i], t[i] = pose.R, pose.t
+    return Pose.trusted(R, t)

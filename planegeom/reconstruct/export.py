@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import validate
+from ..optional import import_optional
 from ..files import atomic_write, atomic_write_path
 from .mesh import FRUSTUM_COLOURS, FRUSTUM_DEPTH_M, SceneMesh, scene_mesh
 from .scene import PlanarScene
@@ -54,11 +55,7 @@ class SaveSummary:
 
 
 def _open3d():
-    try:
-        import open3d
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("writing scenes needs Open3D: pip install 'planegeom[render]' (open3d-cpu)") from exc
-    return open3d
+    return import_optional("open3d", "render", "writing scenes")
 
 
 def save_scene(scene: PlanarScene, path, *, colour: str = "auto", cell: int | None = None, cameras: bool = True,

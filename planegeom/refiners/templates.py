@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
-
-from ..pose import Pose
 from ..problem import RefineResult
-from ..templates import load_templates
+from ..templates import top1_poses
 from . import Refiner, register
 
 __all__ = ["TemplateTop1Refiner"]
@@ -22,9 +19,5 @@ class TemplateTop1Refiner(Refiner):
     requires = frozenset({"template_probs"})
 
     def _solve(self, problems):
-        out = []
-        for p in problems:
-            rot, trans = p.template_probs
-            pose = load_templates(p.template_set).pose(int(np.argmax(rot)), int(np.argmax(trans)))
-            out.append(RefineResult(Pose.trusted(pose.R, pose.t)))
-        return out
+        poses = top1_poses(problems)
+        return [RefineResult(poses[i]) for i in range(len(problems))]

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import validate
+from ..optional import import_optional
 from ..planes import PlaneSet
 from .frames import RGBDFrame
 from .geometry import fit_labelled_planes, lift_depth
@@ -98,11 +99,7 @@ class PlaneExtraction:
 
 
 def _open3d():
-    try:
-        import open3d
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("planegeom.rgbd needs Open3D: pip install open3d-cpu") from exc
-    return open3d
+    return import_optional("open3d", "render", "planegeom.rgbd")
 
 
 def grid_normals(X: np.ndarray, valid: np.ndarray, radius: int = 2) -> np.ndarray:
@@ -225,6 +222,7 @@ def extract_planes(frame: RGBDFrame, options: PlaneExtractionOptions = PlaneExtr
     claims = np.stack([cv2.resize(cv2.dilate((grid == k).astype(np.uint8), kernel), size,
                                   interpolation=cv2.INTER_NEAREST) for k in range(M)]).astype(bool)
     tol = np.broadcast_to(o.distance_m + o.distance_rel * Xr[..., 2], (M,) + vr.shape)
+    rms = None   # the planes' fit residuals, from the first pass
     for it in range(2):
         dist = np.abs(np.einsum("hwi,mi->mhw", Xr, normals) - offsets[:, None, None])
         if it:  # the second pass keeps a plane's pixels within 3 sigma of it (at least 5 mm)

@@ -26,6 +26,7 @@ from functools import lru_cache
 import numpy as np
 
 from .. import validate
+from ..optional import import_optional
 from ..camera import MP3D_IMAGE_SIZE
 from ..pose import Pose
 from .scene import Scene
@@ -47,11 +48,7 @@ ray_threads: int | None = None
 
 
 def _open3d():
-    try:
-        import open3d
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("planegeom.render needs Open3D: pip install 'planegeom[render]' (open3d-cpu)") from exc
-    return open3d
+    return import_optional("open3d", "render", "rendering the synthetic scenes")
 
 
 _intrinsics = validate.intrinsics

@@ -70,3 +70,19 @@ def test_bad_inputs():
         T.pose(1.5, 0)
     with pytest.raises(ValueError, match="pose"):
         T.classify(np.eye(3))
+
+
+def test_top1_poses_take_the_most_probable_rotation_and_translation():
+    from planegeom import PairProblem, PlaneSet
+    from planegeom.templates import top1_poses
+
+    rot, trans = np.full(32, 0.5 / 31), np.full(32, 0.5 / 31)
+    rot[7], trans[3] = 0.5, 0.5
+    planes = PlaneSet(np.zeros((0, 3)), np.zeros(0))
+    problem = PairProblem(planes, planes, np.zeros((0, 2), int), Pose.identity(), template_probs=(rot, trans))
+    pose = top1_poses([problem, problem])
+    expected = load_templates("mp3d").pose(7, 3)
+    assert pose.shape == (2,) and np.allclose(pose.R[1], expected.R) and np.allclose(pose.t[0], expected.t)
+    bare = PairProblem(planes, planes, np.zeros((0, 2), int), Pose.identity())
+    with pytest.raises(ValueError, match="item 1 has no template_probs"):
+        top1_poses([problem, bare])
