@@ -180,3 +180,4 @@ def get(name: str, **options) -> Refiner:
 from . import analytic, numerical  # noqa: E402,F401  (register the core's refiners)
 from . import image  # noqa: E402,F401  (register the core's pixel-based refiners)
 from . import templates  # noqa: E402,F401  (register the classifier's top-1 template)
+from . import posterior  # noqa: E402,F401  (register the core's posterior refiners)
