@@ -433,6 +433,9 @@ def _refine_starts(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants)
 #: Two-plane starts are made from the pairs among a pair's first this many correspondences.
 PAIR_START_LIMIT = 10
 
+#: A start whose other correspondences agree with it to this level or better begins at that level.
+CONSENSUS_LEVEL = 0.3
+
 #: Kinds of start, as reported in ``PlaneMapResult.start``.
 START_INITIAL, START_CLOSED_FORM, START_ONE_PLANE, START_TWO_PLANES = range(4)
 
@@ -440,7 +443,7 @@ START_INITIAL, START_CLOSED_FORM, START_ONE_PLANE, START_TWO_PLANES = range(4)
 def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
     """Candidate starts (B, S): the initial pose, the closed form on all correspondences, the one-plane
     hypothesis of each correspondence and the closed form of each pair of correspondences (upright
-    versions with an axis); which are real (B, S) and their kinds (S,)."""
+    versions with an axis); which are real (B, S), their kinds (S,) and the pairs' correspondences I, J."""
     B, M = valid.shape
     has = valid.any(axis=1)
     Mp = min(M, PAIR_START_LIMIT)
@@ -470,24 +473,29 @@ def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
     # padding hypotheses may hold anything: make them the initial pose (never chosen)
     Rs = np.where(real[..., None, None], Rs, R_first[:, None])
     ts = np.where(real[..., None], ts, t0[:, None])
-    return Rs, ts, real, kinds
+    return Rs, ts, real, kinds, I, J
 
 
-#: Level updates at each start's own pose before it is screened.
-START_LEVEL_UPDATES = 4
+#: Median of a chi-square variable with 3 degrees of freedom.
+_CHI2_3_MEDIAN = 2.365973884375338
 
 
-def _start_level(P: _Pairs, chart, x, t, o: PlaneMapOptions, k: _Constants):
-    """The starting level of each start: from level_start, a few type-II MAP updates at the start's own
-    pose with the inlier probabilities they imply (gamma taken as all the pose's parameters), at most
-    level_start. A start that fits a subset of its planes begins low, and its outliers are judged at
-    that level."""
-    s = np.full(t.shape[1:], o.level_start)
-    R = chart.matrices(x)
-    for _ in range(START_LEVEL_UPDATES):
-        _, _, S, n_eff = _likelihood(P, R, t, s * s, k, derivatives=False)
-        s = np.minimum(_level_update(S, n_eff, np.minimum(n_eff, chart.dim + 3.0), s, o, 0.0), o.level_start)
-    return s
+def _consensus_level(P: _Pairs, R, t, defining: np.ndarray, k: _Constants):
+    """The level each start implies for the correspondences it was not made from: from the median of their
+    residuals in units of the unit level's variance (chi-square of 3 degrees of freedom times s^2),
+    robust to wrong matches; inf where none is left. R (3, 3, S, B), t (3, S, B): the starts;
+    defining (M, S) bool: the correspondences each start was made from."""
+    n1, n2 = P.n1, P.n2
+    nu = [R[i, 0] * n1[0] + R[i, 1] * n1[1] + R[i, 2] * n1[2] for i in range(3)]
+    c = nu[0] * n2[0] + nu[1] * n2[1] + nu[2] * n2[2]
+    ql = np.sqrt(np.maximum(2.0 + 2.0 * c, 0.0))
+    qd = 1.0 / np.maximum(ql, 1.0)
+    f = P.dd + sum((nu[i] + n2[i]) * qd * t[i] for i in range(3))
+    chi2 = np.maximum(2.0 - 2.0 * c, 0.0) * k.cn + f * f * P.iv                 # (M, S, B)
+    chi2 = np.where((P.vf > 0) & ~defining[:, :, None], chi2, np.nan)
+    others = np.any(~np.isnan(chi2), axis=0)
+    med = np.nanmedian(np.where(others, chi2, 0.0), axis=0)
+    return np.where(others, np.sqrt(med / _CHI2_3_MEDIAN), np.inf)
 
 
 def _score(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
@@ -500,18 +508,32 @@ def _score(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
 def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constants):
     P = _Pairs(R0, t0, n1, d1, n2, d2, valid, o)
     chart = _FreeChart(P) if o.upright_axis is None else _AxisChart(P, np.asarray(o.upright_axis))
-    Rs, ts, real, kinds = _starts(R0, t0, n1, d1, n2, d2, valid, o)
+    Rs, ts, real, kinds, I, J = _starts(R0, t0, n1, d1, n2, d2, valid, o)
     B, S_all = real.shape
     # screen every start by its score at its starting level; keep the initial pose, the closed form and
     # the best others
     Rk = np.ascontiguousarray(Rs.transpose(2, 3, 1, 0))                       # (3, 3, S, B)
     tk = np.ascontiguousarray(ts.transpose(2, 1, 0))                          # (3, S, B)
     x_all = chart.from_rotations(Rk)
-    # two-plane starts claim a consensus: their level is judged at their own pose; the others begin wide
-    s_all = np.where((kinds == START_TWO_PLANES)[:, None], _start_level(P, chart, x_all, tk, o, k), o.level_start)
+    # A start whose other correspondences agree with it to a level of at most CONSENSUS_LEVEL begins at
+    # that level (a consensus, e.g. exact planes); the others begin wide, at level_start. Two-plane starts
+    # take part only with such a consensus.
+    M = P.M
+    defining = np.zeros((M, S_all), bool)
+    defining[np.arange(M), 2 + np.arange(M)] = True
+    pair = np.flatnonzero(kinds == START_TWO_PLANES)
+    defining[I, pair] = defining[J, pair] = True
+    own = _consensus_level(P, chart.matrices(x_all), tk, defining, k)
+    agreed = own <= CONSENSUS_LEVEL
+    s_all = np.where(agreed, np.maximum(own, o.level_min), o.level_start)
+    real = real & (agreed | (kinds != START_TWO_PLANES)[:, None]).T
     screen, _ = _score(P, chart, x_all, tk, s_all, o, k)
     screen = np.where(real.T, screen, -np.inf)
-    screen[:2] = np.inf                                                       # always keep starts 0 and 1
+    # always refine the initial pose, the closed form and the best two-plane start
+    if pair.size:
+        best_pair = pair[np.argmax(screen[pair], axis=0)]
+        screen[best_pair, np.arange(B)] = np.where(np.isfinite(screen[best_pair, np.arange(B)]), np.inf, -np.inf)
+    screen[:2] = np.inf
     K = min(o.max_starts, S_all)
     order = np.argsort(-screen, axis=0, kind="stable")[:K]                     # (K, B)
     keep_real = np.take_along_axis(real.T, order, axis=0)
