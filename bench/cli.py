@@ -85,6 +85,34 @@ def _rgbd(args) -> int:
     return 0
 
 
+def _accuracy(args) -> int:
+    from .accuracy import AccuracyConfig, format_accuracy, run_accuracy, write_json
+
+    d = AccuracyConfig()
+    config = AccuracyConfig(sets=tuple(args.sets) if args.sets else d.sets, pairs=args.pairs, seed=args.seed,
+                            methods=tuple(args.methods) if args.methods else d.methods, chosen=args.chosen,
+                            cache_dir=None if args.no_cache else args.cache_dir, workers=args.workers)
+    report = run_accuracy(config, progress=not args.quiet)
+    print(format_accuracy(report))
+    if args.json:
+        write_json(report, args.json)
+        print(f"results written to {args.json}")
+    return 0
+
+
+def _mapbench(args) -> int:
+    from .plane_map_throughput import format_plane_map_report, run_plane_map_throughput
+
+    report = run_plane_map_throughput(pairs=args.pairs, planes=args.planes, repeats=args.repeats, seed=args.seed,
+                                      data=args.data)
+    print(format_plane_map_report(report))
+    if args.json:
+        from .accuracy import write_json
+
+        write_json(report, args.json)
+    return 0
+
+
 def _generate(args) -> int:
     from .generate import run_generate
 
@@ -268,6 +296,24 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--quiet", action="store_true", help="no progress lines")
     rg.set_defaults(func=_rgbd)
 
+    acc = sub.add_parser("accuracy", help="pose accuracy per noise level and family: the chosen refiner beside the "
+                         "paper's NOPE-SAC rows and the best existing rows (JSON with --json)")
+    from .accuracy import ACCURACY_SETS, AccuracyConfig
+
+    a = AccuracyConfig()
+    acc.add_argument("--sets", nargs="+", choices=list(ACCURACY_SETS), metavar="SET",
+                     help=f"sets to run (default: all): {', '.join(ACCURACY_SETS)}")
+    acc.add_argument("--pairs", type=_positive_int, default=a.pairs, help="pairs per set")
+    acc.add_argument("--seed", type=int, default=a.seed, help="set seed (0: the test seed)")
+    acc.add_argument("--methods", nargs="+", help=f"refiner names (default: {' '.join(a.methods)})")
+    acc.add_argument("--chosen", default=a.chosen, help="the refiner checked against the paper's rows")
+    acc.add_argument("--cache-dir", default=a.cache_dir, help="where generated sets are kept and reused")
+    acc.add_argument("--no-cache", action="store_true", help="generate the sets afresh and keep nothing")
+    acc.add_argument("--workers", type=_positive_int, default=a.workers, help="processes generating a set")
+    acc.add_argument("--json", default="results/accuracy.json", help="write the report here (empty: do not)")
+    acc.add_argument("--quiet", action="store_true", help="no progress lines")
+    acc.set_defaults(func=_accuracy)
+
     gen = sub.add_parser("generate", help="generate a synthetic pair set (npz) and report its statistics")
     gen.add_argument("--preset", default="mp3d-like", help="preset name (planegeom.synth.PRESETS)")
     gen.add_argument("--n", type=_positive_int, default=1000, help="number of pairs")
@@ -325,6 +371,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--workers", type=_positive_int, default=1, help="processes generating the training pairs")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_train)
+
+    pb = sub.add_parser("mapbench", help="throughput of the posterior refiners (plane-map, plane-map-upright), one core")
+    pb.add_argument("--pairs", type=_positive_int, default=2000)
+    pb.add_argument("--planes", type=_positive_int, default=8, help="correspondences per random pair")
+    pb.add_argument("--repeats", type=_positive_int, default=5)
+    pb.add_argument("--seed", type=int, default=0)
+    pb.add_argument("--data", help="time on the pairs of this set file instead of random pairs")
+    pb.add_argument("--json", help="also write the report to this JSON file")
+    pb.set_defaults(func=_mapbench)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
     mb.add_argument("--pairs", type=_positive_int, default=10000)

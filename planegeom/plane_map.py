@@ -196,22 +196,33 @@ class _Pairs:
         self.lc = np.ascontiguousarray((-np.log(4.0 * np.pi * sn * sn) - 0.5 * np.log(2.0 * np.pi * v0)).T)[:, None]
 
 
+#: The 21 entries (a, b), b <= a, of a symmetric 6 x 6 matrix.
+_LOWER = np.array([(a, b) for a in range(6) for b in range(a + 1)]).T
+
+
+def _cross0(a, b):
+    """Cross products of vector fields along their first axis (3, ...)."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _likelihood(P: _Pairs, R, t, s2, k: _Constants, derivatives: bool):
     """The plane terms at poses R (3, 3, K, B), t (3, K, B) and squared levels s2 (K, B).
 
     Returns (nll (K, B), inlier probabilities w (M, K, B), S = sum w chi2, n_eff = 3 sum w) and, with
-    ``derivatives``, the gradient (6 arrays) and Gauss-Newton Hessian (lower rows) in (delta, t), delta
-    the left perturbation R <- Exp(delta) R.
+    ``derivatives``, the gradient (6, K, B) and the Gauss-Newton Hessian (6, 6, K, B) over (delta, t),
+    delta the left perturbation R <- Exp(delta) R. Sums over correspondences run in their order, so
+    padding rows (weight 0) change no bit.
     """
     n1, n2 = P.n1, P.n2
-    nu = [R[i, 0] * n1[0] + R[i, 1] * n1[1] + R[i, 2] * n1[2] for i in range(3)]        # R n1, (M, K, B)
-    c = nu[0] * n2[0] + nu[1] * n2[1] + nu[2] * n2[2]
+    nu = np.add.reduce(R[:, :, None] * n1[None], axis=1)                                # R n1, (3, M, K, B)
+    c = np.add.reduce(nu * n2, axis=0)
     e2 = np.maximum(2.0 - 2.0 * c, 0.0)                                                # |R n1 - n2|^2
     ql = np.sqrt(np.maximum(2.0 + 2.0 * c, 0.0))                                      # |R n1 + n2|
     # the mean normal; for normals over 120 degrees apart (|R n1 + n2| < 1, wrong matches) unnormalised
     qd = 1.0 / np.maximum(ql, 1.0)
-    m = [(nu[i] + n2[i]) * qd for i in range(3)]
-    mt = m[0] * t[0] + m[1] * t[1] + m[2] * t[2]
+    m = (nu + n2) * qd
+    tm = t[:, None]
+    mt = np.add.reduce(m * tm, axis=0)
     f = P.dd + mt
     chi2 = e2 * k.cn + f * f * P.iv
     inv_s2 = 1.0 / s2
@@ -230,28 +241,24 @@ def _likelihood(P: _Pairs, R, t, s2, k: _Constants, derivatives: bool):
         return nll, w, S, n_eff
     an = w * (k.cn * inv_s2)
     af = w * P.iv * inv_s2
+    # f's Jacobian (nu x u, m) with u = P_m t / |R n1 + n2|, or t where m is unnormalised
+    u = np.where(ql >= 1.0, (tm - mt * m) * qd, tm)
+    J = np.concatenate([_cross0(nu, u), m])                                            # (6, M, K, B)
+    afJ = af * J
+    g = np.add.reduce(afJ * f, axis=1)
     # normal term: gradient an (nu x e) = an (n2 x nu), Gauss-Newton an (I - nu nu^T)
-    g = [np.add.reduce(an * (n2[(i + 1) % 3] * nu[(i + 2) % 3] - n2[(i + 2) % 3] * nu[(i + 1) % 3]), axis=0)
-         for i in range(3)]
-    g += [None] * 3
+    g[:3] += np.add.reduce(an * _cross0(n2, nu), axis=1)
+    ia, ib = _LOWER
+    low = np.add.reduce(afJ[ia] * J[ib], axis=1)                                       # (21, K, B)
+    rr = (ia < 3) & (ib < 3)                                                            # rotation-rotation entries
+    anu = an * nu
+    low[rr] -= np.add.reduce(anu[ia[rr]] * nu[ib[rr]], axis=1)
     an_sum = np.add.reduce(an, axis=0)
-    # offset term: f's Jacobian (nu x u, m) with u = P_m t / |R n1 + n2|, or t where m is unnormalised
-    unit = ql >= 1.0
-    u = [np.where(unit, (t[i] - mt * m[i]) * qd, t[i]) for i in range(3)]
-    J = [nu[1] * u[2] - nu[2] * u[1], nu[2] * u[0] - nu[0] * u[2], nu[0] * u[1] - nu[1] * u[0]] + m
-    afJ = [af * x for x in J]
-    for a_ in range(6):
-        ga = np.add.reduce(afJ[a_] * f, axis=0)
-        g[a_] = ga if g[a_] is None else g[a_] + ga
-    H = [[None] * (a_ + 1) for a_ in range(6)]
-    for a_ in range(6):
-        for b_ in range(a_ + 1):
-            x = afJ[a_] * J[b_]
-            if a_ < 3:
-                x = x - an * nu[a_] * nu[b_]
-            H[a_][b_] = np.add.reduce(x, axis=0)
-        if a_ < 3:
-            H[a_][a_] = H[a_][a_] + an_sum
+    diag = rr & (ia == ib)
+    low[diag] += an_sum
+    H = np.empty((6, 6) + low.shape[1:])
+    H[ia, ib] = low
+    H[ib, ia] = low
     return nll, w, S, n_eff, g, H
 
 
@@ -311,21 +318,22 @@ class _FreeChart:
         return x
 
     def reduce(self, x, g, H, w_r, omega):
-        """Gradient and Hessian (lower rows) over (omega, t) from those over (delta, t)."""
-        J = _left_jacobian(x)
-        gr = [sum(J[k][i] * g[k] for k in range(3)) + w_r * omega[i] for i in range(3)]
-        Hrr = [[H[max(a, b)][min(a, b)] for b in range(3)] for a in range(3)]
-        HJ = [[sum(Hrr[a][k] * J[k][j] for k in range(3)) for j in range(3)] for a in range(3)]
-        out = [[None] * (i + 1) for i in range(6)]
-        for i in range(3):
-            for j in range(i + 1):
-                out[i][j] = sum(J[k][i] * HJ[k][j] for k in range(3)) + (w_r if i == j else 0.0)
-        for a in range(3, 6):
-            for i in range(3):
-                out[a][i] = sum(J[k][i] * H[a][k] for k in range(3))
-            for b in range(3, a + 1):
-                out[a][b] = H[a][b]
-        return gr + list(g[3:]), out
+        """Gradient (6, K, B) and Hessian (6, 6, K, B) over (omega, t) from those over (delta, t), the priors'
+        rotation term included."""
+        J = np.stack([np.stack(row) for row in _left_jacobian(x)])                      # (3, 3, K, B)
+        gr = np.empty_like(g)
+        gr[:3] = np.add.reduce(J * g[:3, None], axis=0) + w_r * omega
+        gr[3:] = g[3:]
+        HJ = np.add.reduce(H[:3, :3, None] * J[None], axis=1)                        # H_rr J
+        out = np.empty_like(H)
+        out[:3, :3] = np.add.reduce(J[:, :, None] * HJ[:, None], axis=0)                 # J^T H_rr J
+        out[0, 0] += w_r
+        out[1, 1] += w_r
+        out[2, 2] += w_r
+        out[3:, :3] = np.add.reduce(H[3:, :3, None] * J[None], axis=1)                # H_tr J
+        out[:3, 3:] = np.swapaxes(out[3:, :3], 0, 1)
+        out[3:, 3:] = H[3:, 3:]
+        return gr, out
 
     def step(self, x, d):
         x = x + np.stack(d)
@@ -362,16 +370,17 @@ class _AxisChart:
         return _rotvecs(_matmul(_rotvec_matrices([a * x for a in self.axis]), self.C))
 
     def reduce(self, x, g, H, w_r, omega):
-        a = self.axis
+        a = self.axis[:, None, None]
         # d omega / d phi = J_l(omega)^-1 a, and J_l(omega)^-T omega = omega: the prior's gradient is w_r a . omega
-        gr = a[0] * g[0] + a[1] * g[1] + a[2] * g[2] + w_r * (a[0] * omega[0] + a[1] * omega[1] + a[2] * omega[2])
-        Hrr = sum(a[i] * a[j] * H[max(i, j)][min(i, j)] for i in range(3) for j in range(3)) + w_r
-        out = [[Hrr]]
-        for b in range(3, 6):
-            row = [sum(a[i] * H[b][i] for i in range(3))]
-            row += [H[b][c] for c in range(3, b + 1)]
-            out.append(row)
-        return [gr] + list(g[3:]), out
+        gr = np.empty((4,) + g.shape[1:])
+        gr[0] = np.add.reduce(a * g[:3], axis=0) + w_r * np.add.reduce(a * omega, axis=0)
+        gr[1:] = g[3:]
+        Ha = np.add.reduce(H[:, :3] * a[None], axis=1)                                  # H[:, rot] a, (6, K, B)
+        out = np.empty((4, 4) + g.shape[1:])
+        out[0, 0] = np.add.reduce(a * Ha[:3], axis=0) + w_r
+        out[1:, 0] = out[0, 1:] = Ha[3:]
+        out[1:, 1:] = H[3:, 3:]
+        return gr, out
 
     def step(self, x, d):
         x = x + d[0]
@@ -392,23 +401,23 @@ def _level_update(S, n_eff, gamma, s, o: PlaneMapOptions, shrink: float):
 
 
 def _model(P: _Pairs, chart, x, t, s, k: _Constants):
-    """The Gauss-Newton model of every start at (x, t) and level s: (nll, w, S, n_eff, gradient, Cholesky
-    factor of the Hessian, rho_r + rho_t, gamma), gamma = tr(H_lik H^-1) = n - tr(H_prior H^-1)."""
+    """The Gauss-Newton model of every start at (x, t) and level s: (nll, w, S, n_eff, gradient (n, K, B),
+    Cholesky factor of the Hessian, rho_r + rho_t, gamma), gamma = tr(H_lik H^-1) = n - tr(H_prior H^-1)."""
     R = chart.matrices(x)
     nll, w, S, n_eff, g, H = _likelihood(P, R, t, s * s, k, derivatives=True)
     omega = chart.prior_vector(x)
     tau = t - P.t0
-    rho_r, w_r = _student(np.sum(omega * omega, axis=0), k.nu_r, k.c2_r)
-    rho_t, w_t = _student(np.sum(tau * tau, axis=0), k.nu_t, k.c2_t)
+    rho_r, w_r = _student(np.add.reduce(omega * omega, axis=0), k.nu_r, k.c2_r)
+    rho_t, w_t = _student(np.add.reduce(tau * tau, axis=0), k.nu_t, k.c2_t)
     gr, Hr = chart.reduce(x, g, H, w_r, omega)
     r = chart.dim
+    gr[r:] += w_t * tau
     for i in range(3):
-        gr[r + i] = gr[r + i] + w_t * tau[i]
-        Hr[r + i][r + i] = Hr[r + i][r + i] + w_t
-    L = _spd.cholesky(Hr)
+        Hr[r + i, r + i] += w_t
+    L = _spd.cholesky([[Hr[i, j] for j in range(i + 1)] for i in range(r + 3)])
     inv_diag = _spd.inverse_diagonal(L)
     gamma = (r + 3) - w_r * sum(inv_diag[:r]) - w_t * sum(inv_diag[r:])
-    return nll, w, S, n_eff, gr, L, rho_r + rho_t, gamma
+    return nll, w, S, n_eff, list(gr), L, rho_r + rho_t, gamma
 
 
 def _refine_starts(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
@@ -431,7 +440,7 @@ def _refine_starts(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants)
 
 
 #: Two-plane starts are made from the pairs among a pair's first this many correspondences.
-PAIR_START_LIMIT = 10
+PAIR_START_LIMIT = 6
 
 #: A start whose other correspondences agree with it to this level or better begins at that level.
 CONSENSUS_LEVEL = 0.3
@@ -498,6 +507,16 @@ def _consensus_level(P: _Pairs, R, t, defining: np.ndarray, k: _Constants):
     return np.where(others, np.sqrt(med / _CHI2_3_MEDIAN), np.inf)
 
 
+def _screen_score(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
+    """The score without its Laplace term, -F - level prior: cheap, for ranking many starts."""
+    nll, *_ = _likelihood(P, chart.matrices(x), t, s * s, k, derivatives=False)
+    omega = chart.prior_vector(x)
+    tau = t - P.t0
+    F = nll + _student(np.sum(omega * omega, axis=0), k.nu_r, k.c2_r)[0] + _student(np.sum(tau * tau, axis=0), k.nu_t, k.c2_t)[0]
+    u = np.log(s) - np.log(o.level_median)
+    return -F - 0.5 * u * u / o.level_log_sigma**2
+
+
 def _score(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
     """Laplace evidence score -F - log det(H) / 2 - level prior, and the inlier probabilities."""
     nll, w, _, _, _, L, rho, _ = _model(P, chart, x, t, s, k)
@@ -527,7 +546,7 @@ def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constan
     agreed = own <= CONSENSUS_LEVEL
     s_all = np.where(agreed, np.maximum(own, o.level_min), o.level_start)
     real = real & (agreed | (kinds != START_TWO_PLANES)[:, None]).T
-    screen, _ = _score(P, chart, x_all, tk, s_all, o, k)
+    screen = _screen_score(P, chart, x_all, tk, s_all, o, k)
     screen = np.where(real.T, screen, -np.inf)
     # always refine the initial pose, the closed form and the best two-plane start
     if pair.size:
@@ -550,9 +569,21 @@ def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constan
             score[best, cols], kinds[order[best, cols]])
 
 
+def _chunks(counts: np.ndarray):
+    """(low, high, pairs) of each bucket of correspondence counts in (low, high], in chunks of at most
+    CHUNK_PAIRS pairs (bounding the memory of one chunk's arrays; larger chunks spend less time per pair)."""
+    for lo, hi in zip((0,) + _BUCKETS, _BUCKETS + (np.inf,)):
+        sel = np.flatnonzero((counts > lo) & (counts <= hi))
+        for i in range(0, sel.size, CHUNK_PAIRS):
+            yield lo, hi, sel[i:i + CHUNK_PAIRS]
+
+
+#: Pairs solved together at most.
+CHUNK_PAIRS = 4096
+
 #: Correspondence counts are padded up to these bucket sizes (fewer wasted rows than one common M;
 #: the padding rows weigh exactly zero, so a pair's result does not depend on its bucket).
-_BUCKETS = (1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 16, 20, 24, 32, 48, 64)
+_BUCKETS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)
 
 
 def plane_map(R0, t0, n1, d1, n2, d2, valid=None, *, options: PlaneMapOptions = PlaneMapOptions()) -> PlaneMapResult:
@@ -587,10 +618,7 @@ def plane_map(R0, t0, n1, d1, n2, d2, valid=None, *, options: PlaneMapOptions = 
     start = np.zeros(N, np.int64)
     counts = vf.sum(axis=1)
     k = _constants(options)
-    for lo, hi in zip((0,) + _BUCKETS, _BUCKETS + (np.inf,)):
-        sel = np.flatnonzero((counts > lo) & (counts <= hi))
-        if sel.size == 0:
-            continue
+    for lo, hi, sel in _chunks(counts):
         Mb = int(min(hi, M)) if np.isfinite(hi) else M
         # move each pair's valid rows first, so the bucket's padding is at the end
         order = np.argsort(~vf[sel], axis=1, kind="stable")[:, :Mb]

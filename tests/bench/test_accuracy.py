@@ -1,0 +1,76 @@
+"""The accuracy benchmark (planegeom accuracy) and the posterior refiners' throughput bench on tiny sets."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bench import cli
+from bench.accuracy import ACCURACY_SETS, AccuracyConfig, format_accuracy, run_accuracy, write_json
+
+pytest.importorskip("open3d")
+
+QUICK = ("plane-map", "plane-map-upright", "closed-form")
+
+
+def test_report_per_set_beside_the_paper_and_cached(tmp_path):
+    config = AccuracyConfig(sets=("scannet-noise-0.1m-5deg", "mp3d-corrupted"), pairs=3, seed=4, methods=QUICK,
+                            cache_dir=str(tmp_path / "cache"), workers=1)
+    report = run_accuracy(config)
+    scannet, corrupted = report["sets"]["scannet-noise-0.1m-5deg"], report["sets"]["mp3d-corrupted"]
+    assert scannet["pairs"] == 3 and scannet["source"].startswith("generated")
+    assert scannet["paper"]["row"] == "(0.1m, 5°)" and corrupted["paper"]["table"] == "cam_pose"
+    assert "summary" in scannet["methods"]["plane-map"] and "summary" in corrupted["methods"]["plane-map-upright"]
+    assert "not upright" in scannet["methods"]["plane-map-upright"]["note"]   # ScanNet pairs are not upright
+    # the cache gives the same set back
+    again = run_accuracy(config)
+    assert again["sets"]["mp3d-corrupted"]["source"] == "cache"
+    assert again["sets"]["mp3d-corrupted"]["methods"]["closed-form"]["summary"] == corrupted["methods"]["closed-form"]["summary"]
+    text = format_accuracy(report)
+    assert "plane-map" in text and "paper" in text and "goal met on" in text
+    path = tmp_path / "out" / "acc.json"
+    write_json(report, path)
+    assert json.loads(path.read_text())["config"]["pairs"] == 3
+
+
+def test_a_cache_of_another_set_is_not_used(tmp_path):
+    cache = tmp_path / "cache"
+    base = dict(sets=("scannet-like",), methods=("closed-form",), chosen="closed-form", cache_dir=str(cache), workers=1)
+    run_accuracy(AccuracyConfig(pairs=2, seed=5, **base))
+    (path,) = cache.glob("*.npz")
+    path.rename(cache / "scannet-like-seed6-n2.npz")          # a file claiming to be another seed's set
+    report = run_accuracy(AccuracyConfig(pairs=2, seed=6, **base))
+    assert report["sets"]["scannet-like"]["source"].startswith("generated")
+
+
+def test_config_errors_name_the_argument():
+    with pytest.raises(ValueError, match="sets"):
+        AccuracyConfig(sets=("no-such-set",))
+    with pytest.raises(ValueError, match="chosen"):
+        AccuracyConfig(methods=("closed-form",), chosen="plane-map")
+    with pytest.raises(ValueError, match="name"):
+        AccuracyConfig(methods=("plane-map", "no-such-refiner"))
+    with pytest.raises(ValueError, match="pairs"):
+        AccuracyConfig(pairs=0)
+    assert set(ACCURACY_SETS) >= {"mp3d-like", "scannet-noise-0.3m-15deg", "mp3d-realistic", "mp3d-corrupted"}
+
+
+def test_accuracy_command_writes_json(tmp_path, capsys):
+    path = tmp_path / "a.json"
+    argv = ["accuracy", "--sets", "scannet-like", "--pairs", "2", "--seed", "3", "--methods", "plane-map", "closed-form",
+            "--cache-dir", str(tmp_path / "c"), "--workers", "1", "--json", str(path), "--quiet"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "scannet-like" in out and "plane-map" in out
+    data = json.loads(path.read_text())
+    assert data["sets"]["scannet-like"]["methods"]["plane-map"]["summary"]["count"] == 2
+
+
+def test_mapbench_reports_rates(tmp_path, capsys):
+    path = tmp_path / "m.json"
+    assert cli.main(["mapbench", "--pairs", "50", "--planes", "5", "--repeats", "1", "--json", str(path)]) == 0
+    report = json.loads(path.read_text())
+    for name in ("plane-map", "plane-map-upright"):
+        r = report["refiners"][name]
+        assert r["pairs_per_s"] > 0 and np.isfinite(r["cpu_pairs_per_s"])
+    assert "pairs/s" in capsys.readouterr().out
