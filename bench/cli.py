@@ -224,6 +224,15 @@ def _results(args) -> int:
 
 
 def _tune(args) -> int:
+    if args.plane_map:
+        from .plane_map_tune import DRAWS, run_plane_map_tune
+
+        draws = DRAWS if args.draws is None else tuple(tuple(int(x) for x in d.split(":")) for d in args.draws)
+        chosen, score, _ = run_plane_map_tune(draws, rounds=args.rounds, workers=args.workers)
+        print(f"plane-map options chosen on the training sets (score {score:.4f}):")
+        for name, value in chosen.items():
+            print(f"  {name} = {value:.4g}")
+        return 0
     from .tune import format_tune, run_tune
 
     result, init = run_tune(args.preset, args.pairs, args.seed, args.methods)
@@ -357,6 +366,12 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--pairs", type=_positive_int, default=300)
     tu.add_argument("--seed", type=int, default=1)
     tu.add_argument("--methods", nargs="+", help="refiners to tune (default: all in bench.tune.GRIDS)")
+    tu.add_argument("--plane-map", action="store_true",
+                    help="choose plane-map's options instead (bench.plane_map_tune: ten training sets, coordinate descent)")
+    tu.add_argument("--draws", nargs="+", metavar="SEED:PAIRS", help="with --plane-map: pairs per training set and seed "
+                    "(default 1:2000 3:3000)")
+    tu.add_argument("--rounds", type=_positive_int, default=3, help="with --plane-map: coordinate-descent rounds")
+    tu.add_argument("--workers", type=_positive_int, default=1, help="with --plane-map: processes generating the sets")
     tu.set_defaults(func=_tune)
 
     tr = sub.add_parser("train", help="train NOPE-SAC (pose head and matcher) on a family's synthetic training streams")

@@ -18,7 +18,8 @@ planes n . X = d, a view-1 plane warped into view 2 as n' = R n1, d' = d1 + n' .
 * **Initial pose** (R0, t0): R = Exp(omega) R0 and t = t0 + tau with omega and tau isotropic Student-t
   vectors in R^3 (dof nu, scale c: rho = (nu + 3) / 2 log(1 + |x|^2 / (nu c^2))), heavy-tailed like the
   lognormal error magnitudes of the regression initialiser (DESIGN.md, initial pose error).
-* **Noise level**: log s ~ N(log ``level_median``, ``level_log_sigma``^2).
+* **Noise level**: log s ~ Student-t (``level_prior_dof``) of median log ``level_median`` and scale
+  ``level_log_sigma``.
 
 The negative log-posterior at a level s is
 
@@ -62,43 +63,56 @@ _LOG_4PI = float(np.log(4.0 * np.pi))
 
 @dataclass(frozen=True)
 class PlaneMapOptions:
-    """Options of ``plane_map`` (see the module docstring for the model). Chosen values and where they
-    came from (training presets only; ``planegeom accuracy --tune``):
+    """Options of ``plane_map`` (see the module docstring for the model). Values chosen on training
+    presets only: the priors' starting values by maximum likelihood on the initial poses of
+    ``mp3d-train`` and ``scannet-train``, then two rounds of the coordinate descent of
+    ``planegeom tune --plane-map`` (``bench.plane_map_tune``: ten training sets, 5000 pairs each of seeds
+    1 and 3; score 10.84 -> 10.34, and 10.99 -> 10.46 on 1000 held-out pairs each of seed 2).
 
-    normal_noise_deg, offset_noise_m: one unit of noise level: 5 degrees per tangent axis and 0.1 m per
-        view, the step of the paper's plane-noise ablation (tab:plane_noise_ab), which ties the two.
-    offset_normal_coupling: include the normals' noise seen through m . t in the offset variance;
-        False: it did not help on the training presets (e.g. 0.506 against 0.513 m at (0.3 m, 15°)).
-    level_median, level_log_sigma: the log-normal prior of the level: 1.0 and 1.0.
-    level_start, level_shrink: the level starts at 3.0 and drops at most by 0.5 per iteration.
-    level_min, level_max: the level is kept in [1e-4, 20].
-    rotation_prior_dof, rotation_prior_scale_deg: Student-t of the initial rotation error: 1.054 and
-        5.06°, the maximum-likelihood fit to the initial errors of mp3d-train and scannet-train (seed 1).
-    translation_prior_dof, translation_prior_scale_m: the same for the translation: 1.482 and 0.262 m.
-    outlier_prior: prior probability of a wrong match: 0.1.
-    outlier_offset_range_m: range of a wrong match's offset residual (its density is the inverse): 10 m.
-    iterations: Gauss-Newton iterations per start: 15.
-    max_starts: starts refined per pair (the best by F among the initial pose, the closed form and the
-        one-plane hypotheses; the initial pose and the closed form are always among them): 6.
-    max_rotation_step_deg, max_translation_step_m: step clamps of an iteration: 30° and 1 m.
+    normal_noise_deg, offset_noise_m: one unit of noise level: 5° per tangent axis and 0.1 m per view,
+        the step of the paper's plane-noise ablation (tab:plane_noise_ab), which ties the two.
+    offset_normal_coupling: count the normals' noise seen through m . t in the offset variance: True
+        (score 10.37 against 10.40 without, and 10.49 against 10.53 on seed 2; at (0.3 m, 15°) 0.493
+        against 0.498 m, 0.520 against 0.533 m with the baselines reweighted to the real 2.3 m median).
+    level_median, level_log_sigma: median and scale of the prior of the log level: 2.25 and 0.714 (from
+        1.0 and 1.0, as a Gaussian).
+    level_prior_dof: that prior is a Student-t with 3 degrees of freedom (inf: Gaussian): score 10.34
+        against 10.37 for the Gaussian, and exact planes are fitted again (exact ScanNet-like training
+        pairs 0.012 m / 0.00° against 0.028 m / 0.05°): its heavy tails let the evidence of exact
+        planes outweigh it.
+    level_start, level_shrink: the level starts at 3.0 and drops at most by 0.5 per iteration (kept).
+    level_min, level_max: the level stays in [1e-4, 20] (bounds, not tuned).
+    rotation_prior_dof, rotation_prior_scale_deg: Student-t of the initial rotation error: 1.78 and 8.55°
+        (maximum likelihood 1.05 and 5.06°).
+    translation_prior_dof, translation_prior_scale_m: the same for the translation: 2.5 and 0.341 m
+        (maximum likelihood 1.48 and 0.262 m).
+    outlier_prior: prior probability of a wrong match: 0.18 (from 0.1).
+    outlier_offset_range_m: range of a wrong match's offset residual (its density is the inverse): 5.56 m
+        (from 10 m).
+    iterations: Gauss-Newton iterations per start: 15 (8 scored worse, 25 no better, on the training sets).
+    max_starts: starts refined per pair (the best by score at their starting level among the one-plane
+        and two-plane hypotheses, besides the initial pose and the closed form, always refined): 6 (10 no
+        better).
+    max_rotation_step_deg, max_translation_step_m: step clamps of an iteration: 30° and 1 m (not tuned).
     upright_axis: None, or a unit (3,) axis in camera coordinates: the rotation is a yaw about it.
     """
 
     normal_noise_deg: float = 5.0
     offset_noise_m: float = 0.1
-    offset_normal_coupling: bool = False
-    level_median: float = 1.0
-    level_log_sigma: float = 1.0
+    offset_normal_coupling: bool = True
+    level_median: float = 2.25
+    level_log_sigma: float = 0.714
+    level_prior_dof: float = 3.0
     level_start: float = 3.0
     level_shrink: float = 0.5
     level_min: float = 1e-4
     level_max: float = 20.0
-    rotation_prior_dof: float = 1.054
-    rotation_prior_scale_deg: float = 5.06
-    translation_prior_dof: float = 1.482
-    translation_prior_scale_m: float = 0.262
-    outlier_prior: float = 0.1
-    outlier_offset_range_m: float = 10.0
+    rotation_prior_dof: float = 1.78
+    rotation_prior_scale_deg: float = 8.55
+    translation_prior_dof: float = 2.5
+    translation_prior_scale_m: float = 0.341
+    outlier_prior: float = 0.18
+    outlier_offset_range_m: float = 5.56
     iterations: int = 15
     max_starts: int = 6
     max_rotation_step_deg: float = 30.0
@@ -111,6 +125,9 @@ class PlaneMapOptions:
                      "translation_prior_dof", "translation_prior_scale_m", "outlier_offset_range_m",
                      "max_rotation_step_deg", "max_translation_step_m"):
             validate.finite_scalar(getattr(self, name), name, positive_only=True)
+        dof = self.level_prior_dof
+        if not (isinstance(dof, (int, float)) and not isinstance(dof, bool) and dof > 0 and dof == dof):
+            raise ValueError(f"level_prior_dof: expected a positive number or inf, got {dof!r}")
         if not isinstance(self.offset_normal_coupling, bool):
             raise ValueError(f"offset_normal_coupling: expected a bool, got {self.offset_normal_coupling!r}")
         shrink = validate.finite_scalar(self.level_shrink, "level_shrink", positive_only=True)
@@ -387,16 +404,29 @@ class _AxisChart:
         return np.remainder(x + np.pi, 2.0 * np.pi) - np.pi
 
 
+def _level_penalty(u, o: PlaneMapOptions):
+    """-log prior of the log level u (up to a constant) and its IRLS weight: Gaussian, or Student-t with
+    ``level_prior_dof`` degrees of freedom, of median log(level_median) and scale level_log_sigma."""
+    d2 = (u - np.log(o.level_median)) ** 2
+    var = o.level_log_sigma**2
+    if np.isinf(o.level_prior_dof):
+        return 0.5 * d2 / var, np.full(np.shape(u), 1.0 / var)
+    nu = o.level_prior_dof
+    return 0.5 * (nu + 1.0) * np.log1p(d2 / (nu * var)), (nu + 1.0) / (nu * var + d2)
+
+
 def _level_update(S, n_eff, gamma, s, o: PlaneMapOptions, shrink: float):
-    """Type-II MAP of the level: maximise -S / (2 s^2) - dof log s - (log s - log s_med)^2 / (2 sig^2)
-    over u = log s (concave; Newton), dof = n_eff - gamma >= 0; then the annealing floor and the bounds."""
+    """Type-II MAP of the level: maximise -S / (2 s^2) - dof log s - rho(log s) over u = log s, dof =
+    n_eff - gamma >= 0, rho the level prior (``_level_penalty``; Newton steps on its IRLS majoriser); then
+    the annealing floor and the bounds."""
     dof = np.maximum(n_eff - gamma, 0.0)
     um = np.log(o.level_median)
-    inv_var = 1.0 / o.level_log_sigma**2
+    lo, hi = np.log(o.level_min), np.log(o.level_max)
     u = np.log(s)
     for _ in range(6):
+        _, w = _level_penalty(u, o)
         se = S * np.exp(-2.0 * u)
-        u = u - (se - dof - (u - um) * inv_var) / (-2.0 * se - inv_var)
+        u = np.clip(u - (se - dof - (u - um) * w) / (-2.0 * se - w), lo, hi)
     return np.clip(np.maximum(np.exp(u), shrink * s), o.level_min, o.level_max)
 
 
@@ -513,15 +543,13 @@ def _screen_score(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
     omega = chart.prior_vector(x)
     tau = t - P.t0
     F = nll + _student(np.sum(omega * omega, axis=0), k.nu_r, k.c2_r)[0] + _student(np.sum(tau * tau, axis=0), k.nu_t, k.c2_t)[0]
-    u = np.log(s) - np.log(o.level_median)
-    return -F - 0.5 * u * u / o.level_log_sigma**2
+    return -F - _level_penalty(np.log(s), o)[0]
 
 
 def _score(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants):
     """Laplace evidence score -F - log det(H) / 2 - level prior, and the inlier probabilities."""
     nll, w, _, _, _, L, rho, _ = _model(P, chart, x, t, s, k)
-    u = np.log(s) - np.log(o.level_median)
-    return -(nll + rho) - 0.5 * _spd.log_det(L) - 0.5 * u * u / o.level_log_sigma**2, w
+    return -(nll + rho) - 0.5 * _spd.log_det(L) - _level_penalty(np.log(s), o)[0], w
 
 
 def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constants):
@@ -569,21 +597,42 @@ def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constan
             score[best, cols], kinds[order[best, cols]])
 
 
-def _chunks(counts: np.ndarray):
-    """(low, high, pairs) of each bucket of correspondence counts in (low, high], in chunks of at most
-    CHUNK_PAIRS pairs (bounding the memory of one chunk's arrays; larger chunks spend less time per pair)."""
+def _chunks(counts: np.ndarray, M: int):
+    """(low, high, pairs) of each bucket of correspondence counts in (low, high], in chunks whose largest
+    array (21 Hessian entries x correspondences x starts x pairs) stays under CHUNK_ELEMENTS (larger chunks
+    spend less time per pair; a pair's result does not depend on its chunk)."""
     for lo, hi in zip((0,) + _BUCKETS, _BUCKETS + (np.inf,)):
         sel = np.flatnonzero((counts > lo) & (counts <= hi))
-        for i in range(0, sel.size, CHUNK_PAIRS):
-            yield lo, hi, sel[i:i + CHUNK_PAIRS]
+        width = int(min(hi, M))
+        step = int(np.clip(CHUNK_ELEMENTS // (21 * 6 * max(width, 1)), 16, 4096))
+        for i in range(0, sel.size, step):
+            yield lo, hi, sel[i:i + step]
 
 
-#: Pairs solved together at most.
-CHUNK_PAIRS = 4096
+#: Elements of a chunk's largest array at most (3.2 M float64: 25 MB).
+CHUNK_ELEMENTS = 2**22 * 3 // 4
 
 #: Correspondence counts are padded up to these bucket sizes (fewer wasted rows than one common M;
 #: the padding rows weigh exactly zero, so a pair's result does not depend on its bucket).
 _BUCKETS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)
+
+
+def _flat_inputs(options, R0, t0, n1, d1, n2, d2, valid, **extra):
+    """Validated inputs flattened over the batch: (lead shape, R0 (N, 3, 3), t0 (N, 3), n1, n2 (N, M, 3),
+    d1, d2 (N, M), valid (N, M), {name: flattened extra}); extra: name -> (array, core ndim), already
+    validated, joining the batch shape."""
+    if not isinstance(options, PlaneMapOptions):
+        raise ValueError(f"options: expected PlaneMapOptions, got {type(options).__name__}")
+    planes, v = validate.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
+    R0 = validate.rotations(R0, "R0")
+    t0 = validate.as_float(t0, "t0", trailing=(3,))
+    lead = validate.lead_shape(R0=(R0, 2), t0=(t0, 1), valid=(v, 1), **extra)
+    M = v.shape[-1]
+    N = int(np.prod(lead))
+    flat = lambda x, core: np.broadcast_to(x, lead + core).reshape((N,) + core)
+    more = {name: flat(x, x.shape[x.ndim - nd:] if nd else ()) for name, (x, nd) in extra.items()}
+    return (lead, flat(R0, (3, 3)), flat(t0, (3,)), flat(planes["n1"], (M, 3)), flat(planes["n2"], (M, 3)),
+            flat(planes["d1"], (M,)), flat(planes["d2"], (M,)), flat(v, (M,)), more)
 
 
 def plane_map(R0, t0, n1, d1, n2, d2, valid=None, *, options: PlaneMapOptions = PlaneMapOptions()) -> PlaneMapResult:
@@ -596,18 +645,8 @@ def plane_map(R0, t0, n1, d1, n2, d2, valid=None, *, options: PlaneMapOptions = 
     correspondence returns its initial pose (with ``upright_axis``, the nearest yaw of it). Each pair's
     result depends on that pair alone.
     """
-    if not isinstance(options, PlaneMapOptions):
-        raise ValueError(f"options: expected PlaneMapOptions, got {type(options).__name__}")
-    planes, v = validate.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
-    R0 = validate.rotations(R0, "R0")
-    t0 = validate.as_float(t0, "t0", trailing=(3,))
-    lead = validate.lead_shape(R0=(R0, 2), t0=(t0, 1), valid=(v, 1))
-    M = v.shape[-1]
-    N = int(np.prod(lead))
-    flat = lambda x, core: np.broadcast_to(x, lead + core).reshape((N,) + core)
-    R0f, t0f, vf = flat(R0, (3, 3)), flat(t0, (3,)), flat(v, (M,))
-    n1f, n2f = flat(planes["n1"], (M, 3)), flat(planes["n2"], (M, 3))
-    d1f, d2f = flat(planes["d1"], (M,)), flat(planes["d2"], (M,))
+    lead, R0f, t0f, n1f, n2f, d1f, d2f, vf, _ = _flat_inputs(options, R0, t0, n1, d1, n2, d2, valid)
+    N, M = vf.shape
     R = np.array(R0f)
     t = np.array(t0f)
     if options.upright_axis is not None and N:
@@ -618,7 +657,7 @@ def plane_map(R0, t0, n1, d1, n2, d2, valid=None, *, options: PlaneMapOptions = 
     start = np.zeros(N, np.int64)
     counts = vf.sum(axis=1)
     k = _constants(options)
-    for lo, hi, sel in _chunks(counts):
+    for lo, hi, sel in _chunks(counts, M):
         Mb = int(min(hi, M)) if np.isfinite(hi) else M
         # move each pair's valid rows first, so the bucket's padding is at the end
         order = np.argsort(~vf[sel], axis=1, kind="stable")[:, :Mb]
@@ -644,24 +683,16 @@ def plane_map_objective(R, t, R0, t0, n1, d1, n2, d2, level, valid=None, *,
     metres). With ``upright_axis`` F is the same function (the axis only restricts where ``plane_map``
     looks). Up to an additive constant that depends on neither the pose nor the level.
     """
-    if not isinstance(options, PlaneMapOptions):
-        raise ValueError(f"options: expected PlaneMapOptions, got {type(options).__name__}")
-    planes, v = validate.correspondences(valid, n1=n1, d1=d1, n2=n2, d2=d2)
     R = validate.rotations(R, "R")
-    R0 = validate.rotations(R0, "R0")
     t = validate.as_float(t, "t", trailing=(3,))
-    t0 = validate.as_float(t0, "t0", trailing=(3,))
     s = validate.positive(level, "level")
-    lead = validate.lead_shape(R=(R, 2), t=(t, 1), R0=(R0, 2), t0=(t0, 1), valid=(v, 1), level=(s, 0))
-    M = v.shape[-1]
-    N = int(np.prod(lead))
-    flat = lambda x, core: np.broadcast_to(x, lead + core).reshape((N,) + core)
-    P = _Pairs(flat(R0, (3, 3)), flat(t0, (3,)), flat(planes["n1"], (M, 3)), flat(planes["d1"], (M,)),
-               flat(planes["n2"], (M, 3)), flat(planes["d2"], (M,)), flat(v, (M,)), options)
+    lead, R0f, t0f, n1f, n2f, d1f, d2f, vf, more = _flat_inputs(options, R0, t0, n1, d1, n2, d2, valid,
+                                                                 R=(R, 2), t=(t, 1), level=(s, 0))
+    P = _Pairs(R0f, t0f, n1f, d1f, n2f, d2f, vf, options)
     k = _constants(options)
-    Rk = np.ascontiguousarray(flat(R, (3, 3)).transpose(1, 2, 0))[:, :, None]
-    tk = np.ascontiguousarray(flat(t, (3,)).T)[:, None]
-    s2 = (flat(s, ()) ** 2)[None]
+    Rk = np.ascontiguousarray(more["R"].transpose(1, 2, 0))[:, :, None]
+    tk = np.ascontiguousarray(more["t"].T)[:, None]
+    s2 = (more["level"] ** 2)[None]
     nll, _, _, _, g, _ = _likelihood(P, Rk, tk, s2, k, derivatives=True)
     omega = _rotvecs(_matmul(Rk, np.swapaxes(P.R0, 0, 1)))
     tau = tk - P.t0

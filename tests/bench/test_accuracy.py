@@ -74,3 +74,16 @@ def test_mapbench_reports_rates(tmp_path, capsys):
         r = report["refiners"][name]
         assert r["pairs_per_s"] > 0 and np.isfinite(r["cpu_pairs_per_s"])
     assert "pairs/s" in capsys.readouterr().out
+
+
+def test_plane_map_tuning_pieces():
+    from bench.plane_map_tune import fit_student_t, run_plane_map_tune, training_sets
+
+    rng = np.random.default_rng(0)
+    nu, c = 1.5, 0.3
+    x = c * rng.standard_normal((20000, 3)) / np.sqrt(rng.chisquare(nu, (20000, 1)) / nu)
+    fit_nu, fit_c = fit_student_t(x)
+    assert abs(fit_nu - nu) < 0.1 and abs(fit_c - c) < 0.02
+    assert len(training_sets()) == 10 and "mp3d-train corrupted" in training_sets()
+    with pytest.raises(ValueError, match="test seed"):
+        run_plane_map_tune(((0, 10),))

@@ -302,6 +302,21 @@ def test_bad_inputs_name_the_argument():
     for field, value in (("normal_noise_deg", 0.0), ("offset_noise_m", -1.0), ("outlier_prior", 1.0),
                          ("outlier_prior", float("nan")), ("level_shrink", 1.5), ("level_start", 50.0),
                          ("iterations", 0), ("max_starts", 1), ("upright_axis", (0.0, 0.0, 2.0)),
-                         ("offset_normal_coupling", 1), ("rotation_prior_dof", 0.0)):
+                         ("offset_normal_coupling", 1), ("rotation_prior_dof", 0.0),
+                         ("level_prior_dof", -1.0), ("level_prior_dof", True)):
         with pytest.raises(ValueError, match=field):
             PlaneMapOptions(**{field: value})
+
+
+@pytest.mark.parametrize("options", [PlaneMapOptions(iterations=200), PlaneMapOptions(iterations=200, upright_axis=None,
+                                                                                      offset_normal_coupling=True)])
+def test_the_solution_is_a_stationary_point_of_the_objective(options):
+    """At convergence the pose zeroes the gradient of F at the level it ends at."""
+    rng = rng_of(11)
+    for _ in range(5):
+        R, t, n1, d1, n2, d2 = _noisy(rng, 8, normal_deg=4.0, offset_m=0.08)
+        R0, t0 = _initial_pose(rng, R, t)
+        res = plane_map(R0, t0, n1, d1, n2, d2, options=options)
+        _, g = plane_map_objective(res.R, res.t, R0, t0, n1, d1, n2, d2, res.level, options=options)
+        _, g0 = plane_map_objective(R0, t0, R0, t0, n1, d1, n2, d2, res.level, options=options)
+        assert np.abs(g).max() < 1e-6 * max(1.0, np.abs(g0).max()), (g, g0)
