@@ -25,18 +25,25 @@ The negative log-posterior at a level s is
 
     F(R, t; s) = -sum_j log[(1 - eps) N_j(e_j, f_j; s) + eps U] + rho_r(omega) + rho_t(tau),
 
-``plane_map_objective``. ``plane_map`` minimises it from several starts (the initial pose, the closed
-form ``relpose_closed_form`` and the one-plane hypotheses ``analytic_hypotheses``, the best
-``max_starts`` of them by F at the starting level), each by Gauss-Newton with the inlier
+``plane_map_objective``. ``plane_map`` minimises it from several starts: the initial pose, the closed
+form ``relpose_closed_form``, the one-plane hypothesis ``analytic_hypotheses`` of each correspondence
+and the closed form of each pair among the first ``PAIR_START_LIMIT`` correspondences. A start whose
+other correspondences agree with it to a level of at most ``CONSENSUS_LEVEL`` (the median of their
+residuals; a consensus, e.g. exact planes among wrong matches) begins at that level, the others at
+``level_start``; two-plane starts take part only with such a consensus. The initial pose, the closed
+form and the best two-plane start are always refined, with the best others by -F at their starting
+level up to ``max_starts``. Each start runs ``iterations`` Gauss-Newton steps with the inlier
 probabilities of the mixture as weights (IRLS / EM) and the Student-t priors' IRLS weights, over
-(omega, t) with omega's left Jacobian; after each step the level takes its type-II MAP value
-s^2 = S / (n_eff - gamma) under its prior (MacKay, Neural Computation 1992: S the inlier-weighted
+(omega, t) with omega's left Jacobian, steps clamped; after each step the level takes its type-II MAP
+value s^2 = S / (n_eff - gamma) under its prior (MacKay, Neural Computation 1992: S the inlier-weighted
 scaled residual sum, n_eff = 3 x the expected inliers, gamma = tr(H_lik H^-1) the parameters the
-planes determine), never dropping below ``level_shrink`` times its last value (so it anneals from
-``level_start`` and inliers are not judged by a level not yet earned). Where planes leave directions
-free (rank-1 or rank-2 normals, no match) the prior holds them at the initial pose. Each start ends
-with the Laplace evidence score -F - log det(H) / 2 - (log s - log s_median)^2 / (2 sigma^2); the
-best start is the answer.
+planes determine), never dropping below ``level_shrink`` times its last value (it anneals, and inliers
+are not judged by a level not yet earned). Where planes leave directions free (rank-1 or rank-2
+normals, no match) the prior holds them at the initial pose. Each start ends with the Laplace evidence
+score -F - log det(H) / 2 - rho_level(log s); the best start is the answer. Batched: every pair's
+arithmetic is elementwise over the batch (component-first arrays as ``planegeom._kernels``; pairs
+grouped by their number of correspondences, padding rows weighing exactly zero), so a pair's result
+has the same bytes alone or in any batch.
 
 With ``upright_axis`` the rotation is a yaw about that axis (an explicit prior for upright pairs):
 R = Exp(a phi) R_u with R_u the yaw nearest R0, the prior still on omega = log(R R0^T).
@@ -56,7 +63,8 @@ from .solvers.closed_form import relpose_closed_form
 from .solvers.translation import relpose_translation_from_offsets
 from .solvers.upright import nearest_rotation_about_axis, relpose_rotation_about_axis, upright_axis, upright_hypotheses
 
-__all__ = ["PlaneMapOptions", "PlaneMapResult", "plane_map", "plane_map_objective"]
+__all__ = ["PlaneMapOptions", "PlaneMapResult", "plane_map", "plane_map_objective", "START_INITIAL",
+           "START_CLOSED_FORM", "START_ONE_PLANE", "START_TWO_PLANES", "PAIR_START_LIMIT", "CONSENSUS_LEVEL"]
 
 _LOG_4PI = float(np.log(4.0 * np.pi))
 
@@ -153,7 +161,7 @@ class PlaneMapResult:
     at (units of the options' noise); inlier_prob (..., M): each correspondence's posterior probability
     of being right (0 on padding); score (...): the Laplace evidence score of the chosen start; start
     (...): the kind of start it came from (``START_INITIAL``, ``START_CLOSED_FORM``, ``START_ONE_PLANE``,
-    ``START_TWO_PLANES``); num_matches (...).
+    ``START_TWO_PLANES``); num_matches (...). A pair without correspondences has level 0 and score 0.
     """
 
     R: np.ndarray
@@ -285,15 +293,29 @@ def _student(x2, nu, c2):
 
 
 def _left_jacobian(w):
-    """J_l(omega) (3 x 3 lists of arrays) with Exp(omega + d) = Exp(J_l d) Exp(omega) to first order."""
-    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    """J_l(omega) (3, 3, *S) for rotation vectors w (3, *S), with Exp(omega + d) = Exp(J_l d) Exp(omega) to
+    first order: I + a [w]x + b [w]x^2, a = (1 - cos t) / t^2, b = (t - sin t) / t^3 (series near 0).
+    Hand-written: scipy has no SO(3) Jacobians."""
+    th2 = np.add.reduce(w * w, axis=0)
     small = th2 < 1e-8
-    th = np.sqrt(np.where(small, 1.0, th2))
-    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / np.where(small, 1.0, th2))
-    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - np.sin(th)) / (th * np.where(small, 1.0, th2)))
-    K = [[0.0 * w[0], -w[2], w[1]], [w[2], 0.0 * w[0], -w[0]], [-w[1], w[0], 0.0 * w[0]]]
-    K2 = [[w[i] * w[j] - (th2 if i == j else 0.0) for j in range(3)] for i in range(3)]
-    return [[(1.0 if i == j else 0.0) + a * K[i][j] + b * K2[i][j] for j in range(3)] for i in range(3)]
+    safe = np.where(small, 1.0, th2)
+    th = np.sqrt(safe)
+    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / safe)
+    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - np.sin(th)) / (th * safe))
+    # [w]x^2 = w w^T - |w|^2 I
+    J = b * w[:, None] * w[None]
+    aw = a * w
+    diag = 1.0 - b * th2
+    J[0, 0] += diag
+    J[1, 1] += diag
+    J[2, 2] += diag
+    J[0, 1] -= aw[2]
+    J[1, 0] += aw[2]
+    J[0, 2] += aw[1]
+    J[2, 0] -= aw[1]
+    J[1, 2] -= aw[0]
+    J[2, 1] += aw[0]
+    return J
 
 
 def _rotvec_matrices(v) -> np.ndarray:
@@ -313,8 +335,7 @@ def _rotvecs(R) -> np.ndarray:
 
 def _matmul(A, B):
     """A (3, 3, *S) B (3, 3, *S') for component arrays."""
-    return np.stack([np.stack([A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] for j in range(3)])
-                     for i in range(3)])
+    return np.add.reduce(A[:, :, None] * B[None], axis=1)
 
 
 class _FreeChart:
@@ -337,7 +358,7 @@ class _FreeChart:
     def reduce(self, x, g, H, w_r, omega):
         """Gradient (6, K, B) and Hessian (6, 6, K, B) over (omega, t) from those over (delta, t), the priors'
         rotation term included."""
-        J = np.stack([np.stack(row) for row in _left_jacobian(x)])                      # (3, 3, K, B)
+        J = _left_jacobian(x)                                                           # (3, 3, K, B)
         gr = np.empty_like(g)
         gr[:3] = np.add.reduce(J * g[:3, None], axis=0) + w_r * omega
         gr[3:] = g[3:]
@@ -469,10 +490,14 @@ def _refine_starts(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants)
     return x, t, s
 
 
-#: Two-plane starts are made from the pairs among a pair's first this many correspondences.
+#: Two-plane starts are made from the pairs among a pair's first this many correspondences (6: 15 pairs;
+#: 10 took 25 % longer per pair, on training sets where these starts hardly ever take part).
 PAIR_START_LIMIT = 6
 
-#: A start whose other correspondences agree with it to this level or better begins at that level.
+#: A start whose other correspondences agree with it to this level or better begins at that level, and
+#: two-plane starts take part only then. 0.3: on the training sets, two-plane starts admitted at any
+#: level cost 0.2-0.4° of rotation median at the noisier levels (MP3D (0.3 m, 15°): 10.50° against
+#: 10.27° on 5000 pairs) for 0.27° gained on the corrupted set; at 0.3 they act only near exact planes.
 CONSENSUS_LEVEL = 0.3
 
 #: Kinds of start, as reported in ``PlaneMapResult.start``.

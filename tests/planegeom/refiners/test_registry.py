@@ -12,7 +12,7 @@ from planegeom.refiners import Refiner, register
 
 CORE = ["closed-form", "closed-form-upright", "initial", "nume-ref-2", "oneplane-avg", "oneplane-avg-upright",
         "oneplane-maxscore", "oneplane-maxscore-upright", "oneplane-mincost", "oneplane-mincost-upright", "oneplane-soft",
-        "oneplane-soft-upright", "ransac-2pl", "ransac-3pl"]
+        "oneplane-soft-upright", "plane-map", "plane-map-upright", "ransac-2pl", "ransac-3pl"]
 
 
 def test_core_refiners_are_listed():
