@@ -9,20 +9,18 @@ wrong, beside the paper's main Matterport3D row (tab:cam_pose, NOPE-SAC-Reg: 0.5
 about 50 % precision and recall) and ``mp3d-noise-0.1m-5deg`` with a ``CorruptedMatcher`` at 50 %
 precision and 50 % recall (``mp3d-corrupted``). Each set is ``pairs`` pairs of seed ``seed`` (0, the
 project's test seed; no option of any refiner was chosen on it), generated once and cached as an npz
-file under ``cache_dir`` (reused only when its stored preset, seed, size and data version match).
+file under ``cache_dir`` (reused only when its stored seed, size, data version and preset knobs match).
 
 For each set every method runs as one ``refine_batch`` (time per pair is the batch time over the
 pairs); a method that cannot serve the set (learned weights missing for a family, an upright refiner
 on ScanNet pairs, which are not upright) is reported as skipped with the reason. The report gives, per set, each row's translation and rotation medians,
 means and threshold shares beside the paper's row, and the goal check: the chosen refiner's margins
-over the paper's medians (positive: better). ``write_json`` stores everything as data.
+over the paper's medians (positive: better). ``planegeom accuracy --json`` writes it as a results record.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,14 +28,16 @@ from pathlib import Path
 import numpy as np
 
 import planegeom as pg
+from planegeom.files import atomic_write_path
 
-__all__ = ["AccuracySet", "ACCURACY_SETS", "AccuracyConfig", "run_accuracy", "format_accuracy", "write_json",
+from .paper import SECTIONS, paper_tables
+
+__all__ = ["AccuracySet", "ACCURACY_SETS", "AccuracyConfig", "run_accuracy", "format_accuracy", "accuracy_headline",
            "paper_plane_noise_rows"]
 
 LEVELS = ("exact", "0.1m-5deg", "0.2m-10deg", "0.3m-15deg")
 #: the row labels of tab:plane_noise_ab for each level
 _PAPER_LEVEL_ROWS = {"exact": "w/ GT", "0.1m-5deg": "(0.1m, 5°)", "0.2m-10deg": "(0.2m, 10°)", "0.3m-15deg": "(0.3m, 15°)"}
-_SECTIONS = {"mp3d": "Matterport3D", "scannet": "ScanNet"}
 
 
 @dataclass(frozen=True)
@@ -112,17 +112,9 @@ class AccuracyConfig:
             pg.refiners.refiner_class(name)  # raises ValueError naming unknown refiners
 
 
-def _shared_dir() -> Path:
-    return Path(os.environ.get("PLANEGEOM_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
-
-
-def paper_plane_noise_rows() -> dict | None:
-    """{(table, section, row): PoseSummary-like dict of the paper's medians / means / shares} from
-    ``shared/paper/tables.json``, or None when it is absent."""
-    path = _shared_dir() / "paper" / "tables.json"
-    if not path.is_file():
-        return None
-    tables = json.loads(path.read_text())["tables"]
+def paper_plane_noise_rows() -> dict:
+    """{(table, section, row): the paper's values} of ``plane_noise_ab`` and ``cam_pose`` (``bench.paper``)."""
+    tables = paper_tables()
     out = {}
     for table in ("plane_noise_ab", "cam_pose"):
         for section, rows in tables[table]["sections"].items():
@@ -131,8 +123,14 @@ def paper_plane_noise_rows() -> dict | None:
     return out
 
 
+#: Fields of a set's stored description that label it without changing its pairs.
+_LABELS = ("planegeom", "preset", "name", "family", "kind", "split")
+
+
 def _meta_matches(stored: dict, expected: dict) -> bool:
-    strip = lambda m: {k: v for k, v in m.items() if k != "planegeom"}
+    """Whether a stored set is the expected one: the same seed, size, data version and preset knobs (labels
+    aside: a set made before a preset gained a label is the same set)."""
+    strip = lambda m: {k: (strip(v) if isinstance(v, dict) else v) for k, v in m.items() if k not in _LABELS}
     return strip(stored) == strip(expected)
 
 
@@ -154,9 +152,7 @@ def _load_or_generate(s: AccuracySet, config: AccuracyConfig, progress: bool):
     how = f"generated in {time.perf_counter() - start:.0f} s"
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")   # savez needs the .npz suffix
-        save_dataset(tmp, items, meta)
-        os.replace(tmp, path)
+        atomic_write_path(path, lambda tmp: save_dataset(tmp, items, meta), name="cache_dir")
     return items, how
 
 
@@ -198,7 +194,7 @@ def _run_method(name: str, items, family: str = "mp3d") -> dict:
 
 
 def run_accuracy(config: AccuracyConfig = AccuracyConfig(), *, progress: bool = False) -> dict:
-    """Run every method on every set; returns the report as plain data (see ``write_json``)."""
+    """Run every method on every set; returns the report as plain data."""
     paper = paper_plane_noise_rows()
     sets = {}
     for name in config.sets:
@@ -212,7 +208,7 @@ def run_accuracy(config: AccuracyConfig = AccuracyConfig(), *, progress: bool = 
                 print(f"  {name}: running {m} ...", flush=True)
             methods[m] = _run_method(m, items, s.family)
         table, row = s.paper
-        paper_row = None if paper is None else paper.get((table, _SECTIONS[s.family], row))
+        paper_row = paper.get((table, SECTIONS[s.family], row))
         initial = methods.get("initial") or _run_method("initial", items)
         sets[name] = {"family": s.family, "condition": s.condition, "preset": s.preset, "corrupted": s.corrupted,
                       "pairs": len(items), "source": source, "paper": {"table": table, "row": row, "values": paper_row},
@@ -278,10 +274,13 @@ def format_accuracy(report: dict) -> str:
     return "\n".join(lines)
 
 
-def write_json(report: dict, path) -> None:
-    """Write the report to ``path`` atomically (a temporary file beside it, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(report, indent=1, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+def accuracy_headline(report: dict) -> dict:
+    """The results record's headline: how many sets the chosen refiner beats the paper on, and its medians."""
+    cfg = report["config"]
+    goal = report["goal"]
+    out = {"paper's rows beaten": f"{sum(1 for g in goal.values() if g and g['met'])} of {sum(1 for g in goal.values() if g)} sets"}
+    for name, s in report["sets"].items():
+        summary = s["methods"][cfg["chosen"]].get("summary")
+        if summary:
+            out[f"{cfg['chosen']} {name}"] = f"{summary['trans_median_m']:.3f} m / {summary['rot_median_deg']:.2f}°"
+    return out

@@ -86,7 +86,7 @@ def _rgbd(args) -> int:
 
 
 def _accuracy(args) -> int:
-    from .accuracy import AccuracyConfig, format_accuracy, run_accuracy, write_json
+    from .accuracy import AccuracyConfig, accuracy_headline, format_accuracy, run_accuracy
 
     d = AccuracyConfig()
     config = AccuracyConfig(sets=tuple(args.sets) if args.sets else d.sets, pairs=args.pairs, seed=args.seed,
@@ -94,9 +94,7 @@ def _accuracy(args) -> int:
                             cache_dir=None if args.no_cache else args.cache_dir, workers=args.workers)
     report = run_accuracy(config, progress=not args.quiet)
     print(format_accuracy(report))
-    if args.json:
-        write_json(report, args.json)
-        print(f"results written to {args.json}")
+    _save_record(args, "accuracy", accuracy_headline(report), report)
     return 0
 
 
@@ -106,10 +104,8 @@ def _mapbench(args) -> int:
     report = run_plane_map_throughput(pairs=args.pairs, planes=args.planes, repeats=args.repeats, seed=args.seed,
                                       data=args.data)
     print(format_plane_map_report(report))
-    if args.json:
-        from .accuracy import write_json
-
-        write_json(report, args.json)
+    _save_record(args, "mapbench", {f"{name} pairs/s (wall / CPU)": f"{r['pairs_per_s']:,.0f} / {r['cpu_pairs_per_s']:,.0f}"
+                                    for name, r in report["refiners"].items()}, report)
     return 0
 
 
@@ -319,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     acc.add_argument("--cache-dir", default=a.cache_dir, help="where generated sets are kept and reused")
     acc.add_argument("--no-cache", action="store_true", help="generate the sets afresh and keep nothing")
     acc.add_argument("--workers", type=_positive_int, default=a.workers, help="processes generating a set")
-    acc.add_argument("--json", default="results/accuracy.json", help="write the report here (empty: do not)")
+    acc.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     acc.add_argument("--quiet", action="store_true", help="no progress lines")
     acc.set_defaults(func=_accuracy)
 
@@ -393,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--repeats", type=_positive_int, default=5)
     pb.add_argument("--seed", type=int, default=0)
     pb.add_argument("--data", help="time on the pairs of this set file instead of random pairs")
-    pb.add_argument("--json", help="also write the report to this JSON file")
+    pb.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     pb.set_defaults(func=_mapbench)
 
     mb = sub.add_parser("microbench", help="throughput of the core on batches of random pairs (pairs/s, one core)")
@@ -458,7 +454,7 @@ def _positive_int(text: str) -> int:
 
 
 #: Commands that make synthetic scenes (they need the render extra).
-_RENDERS = ("generate", "synthbench", "reproduce", "tune", "train")
+_RENDERS = ("generate", "synthbench", "reproduce", "tune", "train", "accuracy")
 
 
 def _require_render(args) -> None:

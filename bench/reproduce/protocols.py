@@ -63,7 +63,7 @@ class Protocol:
 
 
 #: Refiners added beyond the paper's rows where a table compares pose refiners.
-EXTRA_POSE = ("closed-form", "ransac-3pl", "oneplane-soft", "nume-ref-2")
+EXTRA_POSE = ("closed-form", "ransac-3pl", "oneplane-soft", "nume-ref-2", "plane-map")
 
 _NOISE = (("(0.1m, 5°)", "0.1m-5deg"), ("(0.2m, 10°)", "0.2m-10deg"), ("(0.3m, 15°)", "0.3m-15deg"))
 _FUSIONS = (("Avg", "avg"), ("Min-Cost", "mincost"), ("Max-Score", "maxscore"), ("Soft", "soft"))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bench import cli
-from bench.accuracy import ACCURACY_SETS, AccuracyConfig, format_accuracy, run_accuracy, write_json
+from bench.accuracy import ACCURACY_SETS, AccuracyConfig, accuracy_headline, format_accuracy, run_accuracy
 
 pytest.importorskip("open3d")
 
@@ -28,9 +28,7 @@ def test_report_per_set_beside_the_paper_and_cached(tmp_path):
     assert again["sets"]["mp3d-corrupted"]["methods"]["closed-form"]["summary"] == corrupted["methods"]["closed-form"]["summary"]
     text = format_accuracy(report)
     assert "plane-map" in text and "paper" in text and "goal met on" in text
-    path = tmp_path / "out" / "acc.json"
-    write_json(report, path)
-    assert json.loads(path.read_text())["config"]["pairs"] == 3
+    assert accuracy_headline(report)["paper's rows beaten"].endswith("of 2 sets")
 
 
 def test_a_cache_of_another_set_is_not_used(tmp_path):
@@ -62,14 +60,15 @@ def test_accuracy_command_writes_json(tmp_path, capsys):
     assert cli.main(argv) == 0
     out = capsys.readouterr().out
     assert "scannet-like" in out and "plane-map" in out
-    data = json.loads(path.read_text())
-    assert data["sets"]["scannet-like"]["methods"]["plane-map"]["summary"]["count"] == 2
+    rec = json.loads(path.read_text())
+    assert rec["benchmark"] == "accuracy" and "plane-map scannet-like" in rec["headline"]
+    assert rec["report"]["sets"]["scannet-like"]["methods"]["plane-map"]["summary"]["count"] == 2
 
 
 def test_mapbench_reports_rates(tmp_path, capsys):
     path = tmp_path / "m.json"
     assert cli.main(["mapbench", "--pairs", "50", "--planes", "5", "--repeats", "1", "--json", str(path)]) == 0
-    report = json.loads(path.read_text())
+    report = json.loads(path.read_text())["report"]
     for name in ("plane-map", "plane-map-upright"):
         r = report["refiners"][name]
         assert r["pairs_per_s"] > 0 and np.isfinite(r["cpu_pairs_per_s"])
