@@ -284,3 +284,26 @@ def accuracy_headline(report: dict) -> dict:
         if summary:
             out[f"{cfg['chosen']} {name}"] = f"{summary['trans_median_m']:.3f} m / {summary['rot_median_deg']:.2f}°"
     return out
+
+
+def markdown_accuracy(report: dict) -> str:
+    """The README's accuracy block: per set, the chosen refiner, its upright variant, the paper's row, the
+    best other row, and the margins (paper minus ours, medians)."""
+    cfg = report["config"]
+    chosen = cfg["chosen"]
+    others = [m for m in cfg["methods"] if m not in (chosen, f"{chosen}-upright")]
+    fmt = lambda x: "-" if x is None else f"{x['trans_median_m']:.3f} / {x['rot_median_deg']:.2f}"
+    lines = [f"{cfg['pairs']} pairs per set, seed {cfg['seed']}; translation / rotation medians (m / °):", "",
+             f"| set | `{chosen}` | `{chosen}-upright` | paper | best other row (t; R) | margin (t / R) |",
+             "|---|---|---|---|---|---|"]
+    for name, s in report["sets"].items():
+        summ = {m: r.get("summary") for m, r in s["methods"].items()}
+        done = {m: x for m, x in summ.items() if m in others and x}
+        bt = min(done, key=lambda m: done[m]["trans_median_m"]) if done else None
+        br = min(done, key=lambda m: done[m]["rot_median_deg"]) if done else None
+        best = (f"{bt} {done[bt]['trans_median_m']:.3f}; {br} {done[br]['rot_median_deg']:.2f}" if done else "-")
+        g = report["goal"].get(name)
+        margin = "-" if not g else f"{g['trans_margin_m']:+.3f} / {g['rot_margin_deg']:+.2f}" + ("" if g["met"] else " (missed)")
+        lines.append(f"| `{name}` | {fmt(summ.get(chosen))} | {fmt(summ.get(f'{chosen}-upright'))} | "
+                     f"{fmt(s['paper']['values'])} | {best} | {margin} |")
+    return "\n".join(lines)

@@ -27,6 +27,9 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 #: The README block that ``update_results`` fills with the main job's tables (``reproduce.json``).
 BLOCK = ("<!-- begin results: main job (planegeom results writes this block from bench/results/reproduce.json) -->",
          "<!-- end results: main job -->")
+#: ... and with the pose-accuracy table (``accuracy.json``).
+ACCURACY_BLOCK = ("<!-- begin results: accuracy (planegeom results writes this block from bench/results/accuracy.json) -->",
+                  "<!-- end results: accuracy -->")
 
 
 def code_commit() -> str | None:
@@ -117,17 +120,26 @@ def render_main_job(rec: dict) -> str:
             f"`results/reproduce/` when you run it:\n\n" + markdown_tables(rec["report"]))
 
 
-def update_readme_block(readme: Path, rec: dict) -> str:
-    """``readme``'s text with the results block replaced by the main job's tables (``reproduce`` record) or,
-    for a ``compare`` record, its table."""
-    text = readme.read_text()
-    begin, end = BLOCK
+def replace_block(text: str, block: tuple[str, str], body: str, where: str = "readme") -> str:
+    """``text`` with the lines between the markers ``block`` replaced by ``body``."""
+    begin, end = block
     if begin not in text or end not in text:
-        raise ValueError(f"readme: {readme} has no results block ({begin} ... {end})")
+        raise ValueError(f"readme: {where} has no results block ({begin} ... {end})")
     head, rest = text.split(begin, 1)
     _, tail = rest.split(end, 1)
-    body = render_main_job(rec) if rec["benchmark"] == "reproduce" else render_compare_table(rec)
     return f"{head}{begin}\n{body}\n{end}{tail}"
+
+
+def update_readme_block(readme: Path, rec: dict) -> str:
+    """``readme``'s text with the results block replaced by the main job's tables (``reproduce`` record),
+    a ``compare`` record's table, or (``accuracy`` record) the accuracy block."""
+    text = readme.read_text()
+    if rec["benchmark"] == "accuracy":
+        from .accuracy import markdown_accuracy
+
+        return replace_block(text, ACCURACY_BLOCK, markdown_accuracy(rec["report"]), str(readme))
+    body = render_main_job(rec) if rec["benchmark"] == "reproduce" else render_compare_table(rec)
+    return replace_block(text, BLOCK, body, str(readme))
 
 
 def update_results(directory=RESULTS_DIR, out=RESULTS_MD, readme=README) -> str:
@@ -136,7 +148,9 @@ def update_results(directory=RESULTS_DIR, out=RESULTS_MD, readme=README) -> str:
     records = load_records(directory)
     text = render_results(records)
     write_text(out, text, name="out")
-    main = next((r for r in records if r["benchmark"] == "reproduce"), None)
-    if main is not None and readme is not None:
-        write_text(readme, update_readme_block(Path(readme), main), name="readme")
+    if readme is not None:
+        for name in ("reproduce", "accuracy"):
+            rec = next((r for r in records if r["benchmark"] == name), None)
+            if rec is not None:
+                write_text(readme, update_readme_block(Path(readme), rec), name="readme")
     return text

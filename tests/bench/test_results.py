@@ -65,3 +65,15 @@ def test_the_main_jobs_record_fills_the_readme_block(tmp_path):
     readme.write_text("no block")
     with pytest.raises(ValueError, match="has no results block"):
         update_readme_block(readme, json.loads(path.read_text()))
+
+
+def test_the_accuracy_record_fills_its_readme_block(tmp_path):
+    from bench.results import ACCURACY_BLOCK, RESULTS_DIR, update_readme_block
+
+    path = RESULTS_DIR / "accuracy.json"
+    if not path.is_file():
+        pytest.skip("no committed accuracy record")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"a\n{ACCURACY_BLOCK[0]}\nold\n{ACCURACY_BLOCK[1]}\nb\n")
+    text = update_readme_block(readme, json.loads(path.read_text()))
+    assert "| `mp3d-noise-0.1m-5deg` |" in text and "old" not in text and text.endswith(f"{ACCURACY_BLOCK[1]}\nb\n")
