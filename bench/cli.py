@@ -123,6 +123,18 @@ def _generate(args) -> int:
     return 0
 
 
+def _siftrealism(args) -> int:
+    from .sift_realism import SiftRealismConfig, format_sift_realism, run_sift_realism, write_json
+
+    config = SiftRealismConfig(preset=args.preset, pairs=args.pairs, seed=args.seed, data_root=args.data_root,
+                               tolerance_px=args.tolerance, workers=args.workers)
+    report = run_sift_realism(config, progress=not args.quiet)
+    print(format_sift_realism(report))
+    if args.json:
+        write_json(report, args.json)
+    return 0
+
+
 def _synthbench(args) -> int:
     from .synthetic_throughput import (TRAINING_STREAMS, format_stage_times, format_synthetic_report, run_stage_times,
                                        run_synthetic_throughput, synthetic_headline)
@@ -331,6 +343,20 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--workers", type=_positive_int, default=1, help="processes (the output is identical)")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(func=_generate)
+
+    sr = sub.add_parser("siftrealism", help="correct SIFT matches per matched plane on the real frames of shared/data/external "
+                        "beside a synthetic preset with images (the texture target)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sr.add_argument("--preset", default="mp3d-train", help="synthetic preset (rendered with images)")
+    sr.add_argument("--pairs", type=int, default=100, help="synthetic pairs (0: the real pairs only)")
+    sr.add_argument("--seed", type=int, default=1)
+    sr.add_argument("--data-root", help="folder of the real frames (default: $PLANEGEOM_SHARED/data/external or ../shared/data/external)")
+    sr.add_argument("--tolerance", type=float, help="pixels from the ground-truth homography for a correct match "
+                    "(default: planegeom.synth.realism.SIFT_TOLERANCE_PX)")
+    sr.add_argument("--workers", type=_positive_int, default=1, help="processes generating the synthetic set")
+    sr.add_argument("--json", help="also write the report (per-pair counts and summaries) to this JSON file")
+    sr.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sr.set_defaults(func=_siftrealism)
 
     sb = sub.add_parser("synthbench", help="throughput of the synthetic benchmark (test set on one core, training streams)")
     sb.add_argument("--test-pairs", type=_positive_int, default=200)

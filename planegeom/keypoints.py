@@ -24,7 +24,7 @@ from . import validate
 from .problem import PairProblem
 
 __all__ = ["SiftOptions", "SiftFeatures", "FeatureCache", "sift_features", "ratio_matches", "points_in_mask",
-           "PlaneMatchOptions", "PlaneMatch", "plane_matches", "image_matches", "require_images", "require_masks",
+           "PlaneMatchOptions", "PlaneMatch", "eroded_mask", "plane_matches", "image_matches", "require_images", "require_masks",
            "check_matching_options"]
 
 
@@ -255,7 +255,8 @@ def require_masks(problem, refiner: str):
     return tuple(out)
 
 
-def _eroded(mask: np.ndarray, pixels: int) -> np.ndarray:
+def eroded_mask(mask: np.ndarray, pixels: int) -> np.ndarray:
+    """(H, W) bool mask eroded by a disc of radius ``pixels`` (0: unchanged); outside the image counts as False."""
     import cv2
 
     if pixels == 0:
@@ -303,9 +304,9 @@ def plane_matches(problem, options: PlaneMatchOptions = PlaneMatchOptions(), cac
     f2 = sift_features(problem.image2, options.sift, cache, "image2")
     inside1, inside2 = {}, {}
     for a in np.unique(problem.matches[:, 0]):
-        inside1[a] = points_in_mask(f1.points, _eroded(masks1[a], options.mask_erosion_px))
+        inside1[a] = points_in_mask(f1.points, eroded_mask(masks1[a], options.mask_erosion_px))
     for b in np.unique(problem.matches[:, 1]):
-        inside2[b] = points_in_mask(f2.points, _eroded(masks2[b], options.mask_erosion_px))
+        inside2[b] = points_in_mask(f2.points, eroded_mask(masks2[b], options.mask_erosion_px))
     return [_fit_plane(f1, f2, inside1[a], inside2[b], options) for a, b in problem.matches]
 
 

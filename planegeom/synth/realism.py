@@ -6,17 +6,31 @@ image overlap 10-35 %; normal-rank shares 6 / 35 / 59 % for ranks 1 / 2 / 3 (MP3
 initial pose error medians and means within 10 % (MP3D 0.69 m / 11.16°, 1.08 m / 21.49°; ScanNet
 0.48 m / 14.68°, 0.72 m / 26.75°); matching precision and recall 50 % (5 points) for the realistic
 presets.
+
+Texture (DESIGN.md: SIFT matches inside matched planes at the rates of the real frames in
+``shared/data/external/``): ``plane_sift_counts`` counts, per plane correspondence, the SIFT matches
+inside both masks that the ground-truth plane homography confirms, with the settings of
+``planegeom.keypoints``; ``sift_count_summary`` gives their distribution (``bench/sift_realism.py``
+measures it on the real frames and on a preset).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from .. import validate
+from ..homography import plane_homography
+from ..keypoints import FeatureCache, PlaneMatchOptions, eroded_mask, points_in_mask, ratio_matches, require_masks, sift_features
 from ..metrics import PoseSummary, pose_summary, rotation_error_deg, translation_error_m
+from ..pose import Pose
+from ..problem import PairProblem
 
-__all__ = ["SetStatistics", "set_statistics", "Target", "targets_for", "check_targets", "format_report"]
+__all__ = ["SetStatistics", "set_statistics", "Target", "targets_for", "check_targets", "format_report",
+           "SIFT_TOLERANCE_PX", "PlaneSiftCounts", "plane_sift_counts", "SiftCountSummary", "sift_count_summary",
+           "SIFT_QUANTILES"]
 
 
 @dataclass(frozen=True)
@@ -184,3 +198,133 @@ def format_report(stats: SetStatistics, targets: dict[str, Target], *, title: st
     out += [line(("measure", "generated", "target", "met")), line(tuple("-" * w for w in widths))]
     out += [line(r) for r in rows]
     return "\n".join(out)
+
+
+# Texture: SIFT matches per plane correspondence -------------------------------------------------------
+
+#: How far (pixels) a view-2 keypoint may lie from its view-1 match moved by the ground-truth plane
+#: homography and still count as correct: the real frames' poses and depth planes are good to a few
+#: pixels (on ICL-NUIM the essential-matrix inliers lie a median 1-5 px from the ground-truth reprojection).
+SIFT_TOLERANCE_PX = 8.0
+#: Quantiles reported by ``sift_count_summary``.
+SIFT_QUANTILES = (0.25, 0.5, 0.75, 0.9)
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneSiftCounts:
+    """SIFT matches of the M plane correspondences of one view pair, each (M,) int64.
+
+    keypoints1, keypoints2: keypoints inside the eroded masks of the two planes; putative: their
+    ratio-test matches (the candidates ``planegeom.keypoints.plane_matches`` gives RANSAC); correct:
+    the putative matches that the ground-truth plane homography maps to within the tolerance.
+    """
+
+    keypoints1: np.ndarray
+    keypoints2: np.ndarray
+    putative: np.ndarray
+    correct: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.correct.shape[0])
+
+
+def plane_sift_counts(problem: PairProblem, pose: Pose, *, options: PlaneMatchOptions = PlaneMatchOptions(),
+                      tolerance_px: float = SIFT_TOLERANCE_PX, cache: FeatureCache | None = None) -> PlaneSiftCounts:
+    """Per plane correspondence of ``problem.matches``, the SIFT matches inside both plane masks that
+    the ground truth confirms.
+
+    problem: a ``PairProblem`` with both images, full-resolution masks and the correspondences to
+    count (row j = (a, b): planes1[a] with planes2[b]; give the true ones); pose: the ground-truth
+    ``cam2_from_cam1``; options: the SIFT settings, Lowe ratio and mask erosion of
+    ``planegeom.keypoints.plane_matches`` (its RANSAC fields are not used); tolerance_px: pixels. A
+    putative match (x1, x2) is correct when ``|pi(H x1) - x2| < tolerance_px`` with
+    ``H = K (R + t n1^T / d1) K^-1`` of planes1[a] (``planegeom.homography.plane_homography``).
+    cache: a ``FeatureCache`` that reuses detections.
+    """
+    if not isinstance(problem, PairProblem):
+        raise ValueError(f"problem: expected a PairProblem, got {type(problem).__name__}")
+    if not isinstance(pose, Pose) or pose.shape != ():
+        raise ValueError("pose: expected an unbatched Pose (the ground-truth cam2_from_cam1)")
+    if not isinstance(options, PlaneMatchOptions):
+        raise ValueError(f"options: expected PlaneMatchOptions, got {type(options).__name__}")
+    tol = validate.finite_scalar(tolerance_px, "tolerance_px", positive_only=True)
+    masks1, masks2 = require_masks(problem, "plane_sift_counts")
+    M = problem.num_matches
+    counts = np.zeros((4, M), dtype=np.int64)
+    if M:
+        f1 = sift_features(problem.image1, options.sift, cache, "image1")
+        f2 = sift_features(problem.image2, options.sift, cache, "image2")
+        a, b = problem.matches[:, 0], problem.matches[:, 1]
+        H = plane_homography(pose.R, pose.t, problem.planes1.normals[a], problem.planes1.offsets[a], problem.K)
+        for j in range(M):
+            i1 = np.flatnonzero(points_in_mask(f1.points, eroded_mask(masks1[a[j]], options.mask_erosion_px)))
+            i2 = np.flatnonzero(points_in_mask(f2.points, eroded_mask(masks2[b[j]], options.mask_erosion_px)))
+            pairs = ratio_matches(f1.descriptors[i1], f2.descriptors[i2], options.ratio)
+            x1, x2 = f1.points[i1[pairs[:, 0]]], f2.points[i2[pairs[:, 1]]]
+            mapped = np.c_[x1, np.ones(len(x1))] @ H[j].T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                error = np.linalg.norm(mapped[:, :2] / mapped[:, 2:] - x2, axis=1)
+            counts[:, j] = len(i1), len(i2), len(pairs), np.count_nonzero((mapped[:, 2] > 0) & (error < tol))
+    for row in counts:
+        row.flags.writeable = False
+    return PlaneSiftCounts(*counts)
+
+
+@dataclass(frozen=True)
+class SiftCountSummary:
+    """Distribution of correct SIFT matches (``PlaneSiftCounts.correct``) over a set of view pairs.
+
+    pairs, planes: how many pairs and plane correspondences it rests on; weight: the sum of the pair
+    weights; plane_quantiles: the per-plane counts at ``SIFT_QUANTILES``; plane_mean; zero_pct: share
+    of planes with no correct match; enough_pct: share of planes with at least ``enough`` (the
+    refiners' ``min_inliers``); pair_quantiles: the per-pair sums at ``SIFT_QUANTILES``;
+    pairs_enough_pct: share of pairs with a plane of at least ``enough``. Pair weights weigh every
+    plane of the pair; shares in percent.
+    """
+
+    pairs: int
+    planes: int
+    weight: float
+    plane_quantiles: tuple[float, ...]
+    plane_mean: float
+    zero_pct: float
+    enough_pct: float
+    pair_quantiles: tuple[float, ...]
+    pairs_enough_pct: float
+    enough: int
+
+
+def _quantiles(x: np.ndarray, w: np.ndarray) -> tuple[float, ...]:
+    if not x.size or w.sum() <= 0:
+        return tuple(float("nan") for _ in SIFT_QUANTILES)
+    return tuple(float(v) for v in np.quantile(x, SIFT_QUANTILES, weights=w, method="inverted_cdf"))
+
+
+def _share(flags: np.ndarray, w: np.ndarray) -> float:
+    return 100.0 * float(np.sum(w * flags) / w.sum()) if w.sum() > 0 else float("nan")
+
+
+def sift_count_summary(counts: Sequence[PlaneSiftCounts], weights=None, *, enough: int = 12) -> SiftCountSummary:
+    """The distribution of correct matches of a sequence of ``PlaneSiftCounts`` (one per pair).
+
+    weights: None (every pair 1) or (N,) non-negative pair weights (e.g. to give a synthetic set the
+    rotation histogram of the real pairs); enough: the per-plane count a refiner needs (12, the
+    ``min_inliers`` of ``PlaneMatchOptions``). Weighted quantiles use the inverted CDF.
+    """
+    counts = list(counts)
+    if not all(isinstance(c, PlaneSiftCounts) for c in counts):
+        raise ValueError("counts: expected a sequence of PlaneSiftCounts")
+    w = np.ones(len(counts)) if weights is None else validate.as_float(weights, "weights")
+    if w.shape != (len(counts),) or np.any(w < 0):
+        raise ValueError(f"weights: expected {len(counts)} non-negative pair weights, got shape {w.shape}")
+    enough = validate.integer(enough, "enough", minimum=1)
+    per_plane = np.concatenate([c.correct for c in counts] or [np.zeros(0, np.int64)])
+    plane_w = np.repeat(w, [len(c) for c in counts])
+    sums = np.array([c.correct.sum() for c in counts])
+    has = np.array([bool(np.any(c.correct >= enough)) for c in counts])
+    return SiftCountSummary(
+        pairs=len(counts), planes=int(per_plane.size), weight=float(w.sum()),
+        plane_quantiles=_quantiles(per_plane, plane_w),
+        plane_mean=float(np.sum(plane_w * per_plane) / plane_w.sum()) if plane_w.sum() > 0 else float("nan"),
+        zero_pct=_share(per_plane == 0, plane_w), enough_pct=_share(per_plane >= enough, plane_w),
+        pair_quantiles=_quantiles(sums, w), pairs_enough_pct=_share(has, w), enough=enough)
