@@ -11,7 +11,7 @@ Real pairs: ICL-NUIM living room 1 (``clean_micro``: 15 frames with clean depth,
 ``pairs.csv``, Open3D-estimated poses within 0.07 deg / 2 mm of the ground truth where both exist)
 and TUM fr3 long office household (its one frame with depth, 1341847980.72, against the other 8
 frames; that frame precedes the motion-capture trajectory, so its pose is extrapolated from the first
-10 samples as in the folder's README). Planes come from depth: Open3D ``segment_plane`` (RANSAC)
+10 samples as in the folder's README). Planes come from depth: a seeded RANSAC plane fit
 again and again on the points not yet taken, each plane's pixels (within a depth-dependent distance
 and with a matching local normal) cleaned morphologically and split into connected components of at
 least 0.3 % of the image (the MP3D presets' ``min_area_fraction``), each refitted by least squares.
@@ -53,6 +53,8 @@ __all__ = ["ROTATION_BINS_DEG", "LabelledPair", "planes_from_depth", "match_plan
 #: Relative-rotation bins (degrees) of the comparison and of the rotation weighting.
 ROTATION_BINS_DEG = (0.0, 20.0, 45.0, 70.0, 180.0)
 _MIN_AREA_FRACTION = 0.003
+_STRIDE = 3            # RANSAC runs on every third pixel's point in each direction
+_BARREN_ROUNDS = 5     # planes_from_depth stops after this many RANSAC planes in a row without a region
 _ICL_K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
 #: TUM fr3 intrinsics (TUM's documentation; no distortion).
 _TUM_K = np.array([[535.4, 0.0, 320.1], [0.0, 539.2, 247.6], [0.0, 0.0, 1.0]])
@@ -119,26 +121,45 @@ def _fit(points: np.ndarray) -> tuple[np.ndarray, float]:
     return (-n, -d) if d < 0 else (n, d)
 
 
+def _ransac_plane(points: np.ndarray, threshold: float, rng: np.random.Generator, iterations: int = 1000):
+    """The plane (unit n, d) with ``n . X = d`` through three of ``points`` (N, 3) that has the most points
+    within ``threshold``, and that count. Hand-written because Open3D's ``segment_plane`` runs its
+    iterations on several threads and gives other planes from run to run (14 or 16 on one ICL frame)."""
+    best, best_count = (np.array([0.0, 0.0, 1.0]), 0.0), -1
+    for start in range(0, iterations, 250):
+        triples = points[rng.integers(0, len(points), (min(250, iterations - start), 3))]
+        n = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+        length = np.linalg.norm(n, axis=1)
+        ok = length > 1e-12
+        n = n[ok] / length[ok, None]
+        d = np.einsum("bi,bi->b", n, triples[ok, 0])
+        counts = np.count_nonzero(np.abs(points @ n.T - d) < threshold, axis=0)
+        if counts.size and counts.max() > best_count:
+            k = int(np.argmax(counts))
+            best, best_count = (n[k], float(d[k])), int(counts[k])
+    return best, max(best_count, 0)
+
+
 def planes_from_depth(depth_m, K, *, ransac_threshold_m: float = 0.03, min_area_fraction: float = _MIN_AREA_FRACTION,
                       max_planes: int = 20, normal_tolerance_deg: float = 30.0, seed: int = 0):
     """Planar regions of a depth image: (normals (P, 3), offsets (P,), masks (P, H, W) bool).
 
-    depth_m: (H, W) z-depth in metres (0 where missing); K: (3, 3) intrinsics. Open3D's
-    ``segment_plane`` (RANSAC, ``ransac_threshold_m``, on every second pixel's point) finds the
-    largest plane among the points not yet taken; its pixels are those within
+    depth_m: (H, W) z-depth in metres (0 where missing); K: (3, 3) intrinsics. A seeded
+    RANSAC (1000 three-point samples, ``ransac_threshold_m``, on every third pixel's point in each
+    direction) finds the largest plane among the points not yet taken; its pixels are those within
     ``0.015 + 0.005 z^2`` metres (depth noise grows with z^2) whose local normal is within
     ``normal_tolerance_deg``; a 5 x 5 closing and opening clean them and each connected component of
     at least ``min_area_fraction`` of the image becomes a plane, refitted by least squares. Repeats
-    until RANSAC finds no such plane or ``max_planes`` are found. Planes are ``n . X = d`` with d > 0
-    in the camera frame (n from the camera towards the plane). Deterministic for a given ``seed``.
+    until ``max_planes`` are found, RANSAC's plane has fewer points than such a region, or five
+    RANSAC planes in a row gave no region. Planes are ``n . X = d`` with d > 0 in the camera frame
+    (n from the camera towards the plane). Deterministic: the same depth and ``seed``, the same planes.
     """
     import cv2
-    import open3d as o3d
 
     depth = np.asarray(depth_m, dtype=np.float64)
     if depth.ndim != 2 or not np.all(np.isfinite(depth)) or np.any(depth < 0):
         raise ValueError(f"depth_m: expected an (H, W) array of finite non-negative depths, got shape {depth.shape}")
-    o3d.utility.random.seed(int(seed))
+    rng = np.random.default_rng(seed)
     H, W = depth.shape
     X, valid = _camera_points(depth, np.asarray(K, dtype=np.float64))
     normals_px, has_normal = _pixel_normals(X, valid, step=4)
@@ -148,29 +169,26 @@ def planes_from_depth(depth_m, K, *, ransac_threshold_m: float = 0.03, min_area_
     kernel = np.ones((5, 5), np.uint8)
     free = valid & has_normal
     normals, offsets, masks = [], [], []
-    for _ in range(3 * max_planes):
-        sample = X[::2, ::2][free[::2, ::2]]
-        if len(sample) < min_pixels // 4:
+    barren = 0       # rounds in a row whose RANSAC plane gave no region large enough
+    while len(masks) < max_planes and barren < _BARREN_ROUNDS:
+        sample = X[::_STRIDE, ::_STRIDE][free[::_STRIDE, ::_STRIDE]]
+        if len(sample) < min_pixels // _STRIDE**2:
             break
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
-        model, inliers = cloud.segment_plane(ransac_threshold_m, 3, 1000)
-        if len(inliers) < min_pixels // 4:
+        (n, d), inliers = _ransac_plane(sample, ransac_threshold_m, rng)
+        if inliers < min_pixels // _STRIDE**2:
             break
-        n = np.asarray(model[:3], dtype=float)
-        near = free & (np.abs(X @ n + model[3]) < tolerance) & (np.abs(normals_px @ n) > cos_tol)
+        near = free & (np.abs(X @ n - d) < tolerance) & (np.abs(normals_px @ n) > cos_tol)
         region = cv2.morphologyEx(cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_CLOSE, kernel), cv2.MORPH_OPEN, kernel)
         count, labels, stats, _ = cv2.connectedComponentsWithStats(region & free.astype(np.uint8), connectivity=4)
-        for c in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_pixels):
-            if c == 0 or len(masks) >= max_planes:
-                continue
+        found = [c for c in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_pixels) if c > 0]
+        for c in found[: max_planes - len(masks)]:
             mask = labels == c
             n_c, d_c = _fit(X[mask])
             normals.append(n_c)
             offsets.append(d_c)
             masks.append(mask)
+        barren = 0 if found else barren + 1
         free &= ~(near | region.astype(bool))
-        if len(masks) >= max_planes:
-            break
     if not masks:
         return np.zeros((0, 3)), np.zeros(0), np.zeros((0, H, W), dtype=bool)
     return np.array(normals), np.array(offsets), np.array(masks)
@@ -573,6 +591,9 @@ def write_json(report: dict, path) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             json.dump(report, f, indent=1)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it private; the report is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)

@@ -9,7 +9,6 @@ import pytest
 from planegeom import Pose
 from planegeom.planes import warp_planes
 
-pytest.importorskip("open3d")
 pytest.importorskip("cv2")
 
 from bench import cli  # noqa: E402
@@ -45,11 +44,12 @@ def _by_normal(normals, target):
 
 def test_planes_from_depth_recovers_a_wall_and_a_floor():
     depth, ids = _render(NORMALS, OFFSETS)
+    depth = depth + np.random.default_rng(0).normal(0.0, 0.003, depth.shape) * depth   # 3 mm per metre of noise
     n, d, masks = planes_from_depth(depth, K)
     assert len(n) == 2 and masks.shape == (2, 480, 640)
     for k in range(2):
         j = _by_normal(n, NORMALS[k])
-        assert np.degrees(np.arccos(min(1.0, n[j] @ NORMALS[k]))) < 0.5
+        assert np.degrees(np.arccos(min(1.0, n[j] @ NORMALS[k]))) < 1.0
         assert d[j] == pytest.approx(OFFSETS[k], abs=0.01)
         assert _iou(masks[j], ids == k) > 0.9
     assert not np.any(masks[0] & masks[1])
