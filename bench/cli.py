@@ -127,7 +127,7 @@ def _siftrealism(args) -> int:
     from .sift_realism import SiftRealismConfig, format_sift_realism, run_sift_realism, write_json
 
     config = SiftRealismConfig(preset=args.preset, pairs=args.pairs, seed=args.seed, data_root=args.data_root,
-                               tolerance_px=args.tolerance, workers=args.workers)
+                               tolerance_px=args.tolerance, textured_share=args.textured_share, workers=args.workers)
     report = run_sift_realism(config, progress=not args.quiet)
     print(format_sift_realism(report))
     if args.json:
@@ -353,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--data-root", help="folder of the real frames (default: $PLANEGEOM_SHARED/data/external or ../shared/data/external)")
     sr.add_argument("--tolerance", type=float, help="pixels from the ground-truth homography for a correct match "
                     "(default: planegeom.synth.realism.SIFT_TOLERANCE_PX)")
+    sr.add_argument("--textured-share", type=float, help="replace the rooms' share of textured surfaces (default: the "
+                    "preset's), to calibrate it")
     sr.add_argument("--workers", type=_positive_int, default=1, help="processes generating the synthetic set")
     sr.add_argument("--json", help="also write the report (per-pair counts and summaries) to this JSON file")
     sr.add_argument("--quiet", action="store_true", help="no progress on stderr")

@@ -490,7 +490,9 @@ class SiftRealismConfig:
     """What ``run_sift_realism`` measures: the real pairs of ``sources`` under ``data_root`` (None: the
     default) and ``pairs`` pairs of ``preset`` (a name or a ``SyntheticPreset``) from ``seed`` (``pairs``
     = 0: the real pairs only); ``tolerance_px`` None: ``SIFT_TOLERANCE_PX``; ``workers``: processes
-    generating the synthetic set. The default preset is a training one, mp3d-train (one pair per
+    generating the synthetic set; ``textured_share`` (None: the preset's) replaces the rooms' share of
+    textured surfaces, the texture knob this report calibrates (the rooms' geometry does not depend on
+    it). The default preset is a training one, mp3d-train (one pair per
     room: 100 pairs see 100 rooms): texture knobs are calibrated on it, never on the test sets."""
 
     preset: object = "mp3d-train"
@@ -499,6 +501,7 @@ class SiftRealismConfig:
     data_root: str | None = None
     sources: tuple[str, ...] = REAL_SOURCES
     tolerance_px: float | None = None
+    textured_share: float | None = None
     workers: int = 1
 
     def __post_init__(self):
@@ -509,11 +512,26 @@ class SiftRealismConfig:
         validate.integer(self.workers, "workers", minimum=1)
         if self.tolerance_px is not None:
             validate.finite_scalar(self.tolerance_px, "tolerance_px", positive_only=True)
+        if self.pairs:
+            _preset(self)      # an unknown preset or a textured_share outside [0, 1] fails before any work
+
+
+def _preset(config: SiftRealismConfig):
+    from planegeom.synth import get_preset
+
+    preset = get_preset(config.preset) if isinstance(config.preset, str) else config.preset
+    if config.textured_share is None:
+        return preset
+    return dataclasses.replace(preset, room=dataclasses.replace(preset.room, textured_share=config.textured_share))
+
+
+def _textured_share(config: SiftRealismConfig) -> float:
+    return float(_preset(config).room.textured_share)
 
 
 def run_sift_realism(config: SiftRealismConfig = SiftRealismConfig(), *, progress: bool = False) -> dict:
     """The report (JSON-serialisable): per-pair records and summaries of the real and synthetic pairs."""
-    from planegeom.synth.realism import SIFT_TOLERANCE_PX
+    from planegeom.synth.realism import SIFT_TOLERANCE_PX, sift_count_distance
 
     tol = SIFT_TOLERANCE_PX if config.tolerance_px is None else config.tolerance_px
     start = time.perf_counter()
@@ -529,14 +547,16 @@ def run_sift_realism(config: SiftRealismConfig = SiftRealismConfig(), *, progres
                                      for s in sorted({r["source"] for r in real_records})}}}
     if config.pairs:
         start = time.perf_counter()
-        synth = synthetic_pairs(config.preset, config.pairs, config.seed, workers=config.workers)
+        synth = synthetic_pairs(_preset(config), config.pairs, config.seed, workers=config.workers)
         generated = time.perf_counter() - start
         records, counts = _measure(synth, tol, progress)
         weights = _rotation_weights([r["rotation_deg"] for r in records], [r["rotation_deg"] for r in real_records])
-        report["synthetic"] = {"preset": preset_name, "seed": config.seed, "generation_seconds": generated,
-                               "seconds_per_pair": generated / config.pairs, "pairs": records,
-                               "summary": _summaries(records, counts),
-                               "rotation_matched": _summaries(records, counts, weights)["all"]}
+        report["synthetic"] = {"preset": preset_name, "seed": config.seed, "textured_share": _textured_share(config),
+                               "generation_seconds": generated, "seconds_per_pair": generated / config.pairs,
+                               "pairs": records, "summary": _summaries(records, counts),
+                               "rotation_matched": _summaries(records, counts, weights)["all"],
+                               "distance_to_real": sift_count_distance(counts, real_counts),
+                               "rotation_matched_distance_to_real": sift_count_distance(counts, real_counts, weights)}
     return report
 
 
@@ -569,6 +589,7 @@ def format_sift_realism(report: dict) -> str:
         for key, s in synth["summary"].items():
             rows.append(_row(f"{name}, {key}", s))
         rows.append(_row(f"{name}, rotations as the real pairs", synth["rotation_matched"]))
+        name += f", textured_share {synth['textured_share']:g}"
     header = ["set"] + list(_COLUMNS)
     widths = [max(len(r[i]) for r in rows + [header]) for i in range(len(header))]
     line = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip()
@@ -577,7 +598,9 @@ def format_sift_realism(report: dict) -> str:
            "which each pixel refiner gets keypoints", line(header), line(["-" * w for w in widths])]
     out += [line(r) for r in rows]
     if synth:
-        out.append(f"synthetic set: {synth['seconds_per_pair']:.2f} s per pair with images (generation)")
+        out.append(f"{name}: Kolmogorov-Smirnov distance of the per-plane counts to the real ones "
+                   f"{synth['distance_to_real']:.3f}, {synth['rotation_matched_distance_to_real']:.3f} with the real "
+                   f"pairs' rotations; {synth['seconds_per_pair']:.2f} s per pair with images (generation)")
     return "\n".join(out)
 
 

@@ -30,7 +30,7 @@ from ..problem import PairProblem
 
 __all__ = ["SetStatistics", "set_statistics", "Target", "targets_for", "check_targets", "format_report",
            "SIFT_TOLERANCE_PX", "PlaneSiftCounts", "plane_sift_counts", "SiftCountSummary", "sift_count_summary",
-           "SIFT_QUANTILES"]
+           "SIFT_QUANTILES", "sift_count_distance"]
 
 
 @dataclass(frozen=True)
@@ -328,3 +328,26 @@ def sift_count_summary(counts: Sequence[PlaneSiftCounts], weights=None, *, enoug
         plane_mean=float(np.sum(plane_w * per_plane) / plane_w.sum()) if plane_w.sum() > 0 else float("nan"),
         zero_pct=_share(per_plane == 0, plane_w), enough_pct=_share(per_plane >= enough, plane_w),
         pair_quantiles=_quantiles(sums, w), pairs_enough_pct=_share(has, w), enough=enough)
+
+
+def _weighted_cdf(values: np.ndarray, w: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    order = np.argsort(values, kind="stable")
+    cumulative = np.cumsum(w[order]) / w.sum()
+    k = np.searchsorted(values[order], grid, side="right")
+    return np.where(k > 0, cumulative[np.maximum(k - 1, 0)], 0.0)
+
+
+def sift_count_distance(counts: Sequence[PlaneSiftCounts], reference: Sequence[PlaneSiftCounts], weights=None) -> float:
+    """Kolmogorov-Smirnov distance in [0, 1] between the per-plane correct-match counts of ``counts``
+    (pair weights ``weights``, None: all 1) and those of ``reference``: the largest gap between their
+    cumulative distributions."""
+    a = sift_count_summary(counts, weights)            # checks the arguments
+    sift_count_summary(reference)
+    if a.planes == 0 or not any(len(c) for c in reference) or a.weight == 0:
+        raise ValueError("counts, reference: both need plane correspondences with weight")
+    w = np.ones(len(counts)) if weights is None else np.asarray(weights, dtype=float)
+    x = np.concatenate([c.correct for c in counts]).astype(float)
+    wx = np.repeat(w, [len(c) for c in counts])
+    y = np.concatenate([c.correct for c in reference]).astype(float)
+    grid = np.union1d(x, y)
+    return float(np.max(np.abs(_weighted_cdf(x, wx, grid) - _weighted_cdf(y, np.ones_like(y), grid))))

@@ -140,5 +140,9 @@ def test_bad_options_are_clear_errors(tmp_path, capsys):
         SiftRealismConfig(pairs=-1)
     with pytest.raises(ValueError, match="tolerance_px"):
         SiftRealismConfig(tolerance_px=0.0)
+    with pytest.raises(ValueError, match="textured_share"):
+        SiftRealismConfig(textured_share=1.5)
+    with pytest.raises(ValueError, match="preset"):
+        SiftRealismConfig(preset="mp3d-lik")
     assert cli.main(["siftrealism", "--pairs", "0", "--data-root", str(tmp_path)]) == 2
     assert "data_root" in capsys.readouterr().err

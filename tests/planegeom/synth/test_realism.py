@@ -59,7 +59,7 @@ from planegeom import PairProblem, PlaneSet, Pose  # noqa: E402
 from planegeom.camera import MP3D_K  # noqa: E402
 from planegeom.homography import plane_homography  # noqa: E402
 from planegeom.planes import warp_planes  # noqa: E402
-from planegeom.synth.realism import PlaneSiftCounts, plane_sift_counts, sift_count_summary  # noqa: E402
+from planegeom.synth.realism import PlaneSiftCounts, plane_sift_counts, sift_count_distance, sift_count_summary  # noqa: E402
 
 
 def _rotation_y(deg):
@@ -147,3 +147,15 @@ def test_sift_count_summary_follows_its_definitions():
         sift_count_summary([_counts([1])], [-1.0])
     with pytest.raises(ValueError, match="counts"):
         sift_count_summary([np.array([1])])
+
+
+def test_sift_count_distance_is_the_largest_gap_of_the_cumulative_counts():
+    a, b = [_counts([0, 0, 20]), _counts([3])], [_counts([0, 3, 3, 3])]
+    # CDFs at 0, 3, 20: a 0.5, 0.75, 1; b 0.25, 1, 1.
+    assert sift_count_distance(a, b) == pytest.approx(0.25)
+    assert sift_count_distance(a, a) == 0.0 and sift_count_distance(b, b) == 0.0
+    # Weighting the second pair three times: a's CDF 2/6, 5/6, 1 against b's.
+    assert sift_count_distance(a, b, [1.0, 3.0]) == pytest.approx(1 / 6)
+    assert sift_count_distance([_counts([50])], [_counts([0])]) == 1.0
+    with pytest.raises(ValueError, match="reference"):
+        sift_count_distance(a, [_counts([])])
