@@ -124,14 +124,13 @@ def _generate(args) -> int:
 
 
 def _siftrealism(args) -> int:
-    from .sift_realism import SiftRealismConfig, format_sift_realism, run_sift_realism, write_json
+    from .sift_realism import SiftRealismConfig, format_sift_realism, run_sift_realism, sift_realism_headline
 
     config = SiftRealismConfig(preset=args.preset, pairs=args.pairs, seed=args.seed, data_root=args.data_root,
                                tolerance_px=args.tolerance, textured_share=args.textured_share, workers=args.workers)
     report = run_sift_realism(config, progress=not args.quiet)
     print(format_sift_realism(report))
-    if args.json:
-        write_json(report, args.json)
+    _save_record(args, "siftrealism", sift_realism_headline(report), report)
     return 0
 
 
@@ -356,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--textured-share", type=float, help="replace the rooms' share of textured surfaces (default: the "
                     "preset's), to calibrate it")
     sr.add_argument("--workers", type=_positive_int, default=1, help="processes generating the synthetic set")
-    sr.add_argument("--json", help="also write the report (per-pair counts and summaries) to this JSON file")
+    sr.add_argument("--json", help="also write the results record (bench.results; per-pair counts and summaries) to this JSON file")
     sr.add_argument("--quiet", action="store_true", help="no progress on stderr")
     sr.set_defaults(func=_siftrealism)
 

@@ -8,17 +8,15 @@ get: planes with a MAGSAC++ homography (Homo-Ref's options), keypoint inliers (N
 SIFT on the halved image), and whether the whole-image 5-point estimate succeeds (sift-5pt).
 
 Real pairs: ICL-NUIM living room 1 (``clean_micro``: 15 frames with clean depth, the 105 pairs of its
-``pairs.csv``, Open3D-estimated poses within 0.07 deg / 2 mm of the ground truth where both exist)
-and TUM fr3 long office household (its one frame with depth, 1341847980.72, against the other 8
-frames; that frame precedes the motion-capture trajectory, so its pose is extrapolated from the first
-10 samples as in the folder's README). Planes come from depth: a seeded RANSAC plane fit
-again and again on the points not yet taken, each plane's pixels (within a depth-dependent distance
-and with a matching local normal) cleaned morphologically and split into connected components of at
-least 0.3 % of the image (the MP3D presets' ``min_area_fraction``), each refitted by least squares.
-Planes of the two views correspond when the ground-truth warp of one agrees with the other (normals
-within 10 deg, offsets within 10 cm) and the depth-checked projection of its pixels lands on it
-(Hungarian assignment on those shared pixels). A view without depth (TUM) gets its masks by
-projecting the other view's planes with a depth buffer.
+``pairs.csv``, read by ``planegeom.rgbd.load_rgbd_pairs``; Open3D-estimated poses within 0.07 deg /
+2 mm of the ground truth where both exist) and TUM fr3 long office household (its one frame with
+depth, 1341847980.72, against the other 8 frames; that frame precedes the motion-capture
+trajectory, so its pose is extrapolated from the first 10 samples as in the folder's README). Planes
+and masks come from depth by ``planegeom.rgbd.extract_planes`` (its defaults). Planes of the two
+views correspond when the ground-truth warp of one agrees with the other (normals within 10 deg,
+offsets within 10 cm) and the depth-checked projection of its pixels lands on it (Hungarian
+assignment on those shared pixels). A view without depth (TUM) gets its masks by projecting the
+other view's planes with a depth buffer.
 
 Synthetic pairs: the true planes of a preset with images (``rgb=True``), their true correspondences
 and the ground-truth pose. The comparison is also made with the synthetic pairs weighted so that their
@@ -26,12 +24,11 @@ relative rotations follow the real pairs' histogram (``ROTATION_BINS_DEG``): mat
 the viewpoint change, and the real pairs are narrower than the MP3D-like ones.
 
 Convention: OpenCV camera frames, metres, planes ``n . X = d`` with d > 0, poses ``cam2_from_cam1``;
-the real trajectories are camera-to-world, so ``cam2_from_cam1 = inv(T_world_from_2) @ T_world_from_1``.
+the real trajectories are camera-to-world, so ``cam2_from_cam1 = inv(world_from_cam2) world_from_cam1``.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import os
 import time
@@ -46,18 +43,16 @@ from planegeom.planes import warp_planes
 from planegeom.refiners.image import HomoRefOptions, NumeRef1RefinerOptions
 from planegeom.rotations import rotation_angle_deg
 
-__all__ = ["ROTATION_BINS_DEG", "LabelledPair", "planes_from_depth", "match_planes_by_pose", "project_plane_masks",
-           "real_pairs", "synthetic_pairs", "refiner_counts", "run_sift_realism", "format_sift_realism",
-           "default_data_root", "SiftRealismConfig", "write_json", "REAL_SOURCES"]
+__all__ = ["ROTATION_BINS_DEG", "REAL_SOURCES", "LabelledPair", "match_planes_by_pose", "project_plane_masks",
+           "real_pairs", "synthetic_pairs", "refiner_counts", "SiftRealismConfig", "run_sift_realism",
+           "format_sift_realism", "sift_realism_headline", "default_data_root"]
 
 #: Relative-rotation bins (degrees) of the comparison and of the rotation weighting.
 ROTATION_BINS_DEG = (0.0, 20.0, 45.0, 70.0, 180.0)
-_MIN_AREA_FRACTION = 0.003
-_STRIDE = 3            # RANSAC runs on every third pixel's point in each direction
-_BARREN_ROUNDS = 5     # planes_from_depth stops after this many RANSAC planes in a row without a region
-_ICL_K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
-#: TUM fr3 intrinsics (TUM's documentation; no distortion).
-_TUM_K = np.array([[535.4, 0.0, 320.1], [0.0, 539.2, 247.6], [0.0, 0.0, 1.0]])
+#: The real sources, in the order ``real_pairs`` gives them.
+REAL_SOURCES = ("icl-nuim", "tum-fr3")
+_ICL_FOLDER = "icl_nuim_livingroom1_open3d/clean_micro"
+_TUM_FOLDER = "tum_fr3_long_office_household"
 _TUM_DEPTH_FRAME = "1341847980.722988"
 
 
@@ -88,150 +83,47 @@ def default_data_root() -> Path:
     return base / "data" / "external"
 
 
-# Planes from depth ----------------------------------------------------------------------------------
+# Ground-truth plane correspondences -------------------------------------------------------------------
 
-def _camera_points(depth_m: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W, 3) camera-frame points of a z-depth image (metres; 0 = none) and (H, W) validity."""
-    H, W = depth_m.shape
-    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    X = np.stack([(u - K[0, 2]) * depth_m / K[0, 0], (v - K[1, 2]) * depth_m / K[1, 1], depth_m], axis=-1)
-    return X, depth_m > 0
-
-
-def _pixel_normals(X: np.ndarray, valid: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals (H, W, 3) of an organised point image from central differences ``step`` pixels
-    wide, and where they exist (H, W)."""
-    dx, dy = np.zeros_like(X), np.zeros_like(X)
-    dx[:, step:-step] = X[:, 2 * step:] - X[:, :-2 * step]
-    dy[step:-step] = X[2 * step:] - X[:-2 * step]
-    ok = np.zeros_like(valid)
-    ok[step:-step, step:-step] = (valid[step:-step, 2 * step:] & valid[step:-step, :-2 * step]
-                                  & valid[2 * step:, step:-step] & valid[:-2 * step, step:-step])
-    n = np.cross(dx, dy)
-    length = np.linalg.norm(n, axis=-1)
-    ok &= length > 0
-    return n / np.maximum(length, 1e-12)[..., None], ok
-
-
-def _fit(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane (unit n, d > 0) with n . X = d through points (N, 3)."""
-    centroid = points.mean(axis=0)
-    n = np.linalg.svd(points - centroid, full_matrices=False)[2][2]
-    d = float(n @ centroid)
-    return (-n, -d) if d < 0 else (n, d)
-
-
-def _ransac_plane(points: np.ndarray, threshold: float, rng: np.random.Generator, iterations: int = 1000):
-    """The plane (unit n, d) with ``n . X = d`` through three of ``points`` (N, 3) that has the most points
-    within ``threshold``, and that count. Hand-written because Open3D's ``segment_plane`` runs its
-    iterations on several threads and gives other planes from run to run (14 or 16 on one ICL frame)."""
-    best, best_count = (np.array([0.0, 0.0, 1.0]), 0.0), -1
-    for start in range(0, iterations, 250):
-        triples = points[rng.integers(0, len(points), (min(250, iterations - start), 3))]
-        n = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
-        length = np.linalg.norm(n, axis=1)
-        ok = length > 1e-12
-        n = n[ok] / length[ok, None]
-        d = np.einsum("bi,bi->b", n, triples[ok, 0])
-        counts = np.count_nonzero(np.abs(points @ n.T - d) < threshold, axis=0)
-        if counts.size and counts.max() > best_count:
-            k = int(np.argmax(counts))
-            best, best_count = (n[k], float(d[k])), int(counts[k])
-    return best, max(best_count, 0)
-
-
-def planes_from_depth(depth_m, K, *, ransac_threshold_m: float = 0.03, min_area_fraction: float = _MIN_AREA_FRACTION,
-                      max_planes: int = 20, normal_tolerance_deg: float = 30.0, seed: int = 0):
-    """Planar regions of a depth image: (normals (P, 3), offsets (P,), masks (P, H, W) bool).
-
-    depth_m: (H, W) z-depth in metres (0 where missing); K: (3, 3) intrinsics. A seeded
-    RANSAC (1000 three-point samples, ``ransac_threshold_m``, on every third pixel's point in each
-    direction) finds the largest plane among the points not yet taken; its pixels are those within
-    ``0.015 + 0.005 z^2`` metres (depth noise grows with z^2) whose local normal is within
-    ``normal_tolerance_deg``; a 5 x 5 closing and opening clean them and each connected component of
-    at least ``min_area_fraction`` of the image becomes a plane, refitted by least squares. Repeats
-    until ``max_planes`` are found, RANSAC's plane has fewer points than such a region, or five
-    RANSAC planes in a row gave no region. Planes are ``n . X = d`` with d > 0 in the camera frame
-    (n from the camera towards the plane). Deterministic: the same depth and ``seed``, the same planes.
-    """
-    import cv2
-
-    depth = np.asarray(depth_m, dtype=np.float64)
-    if depth.ndim != 2 or not np.all(np.isfinite(depth)) or np.any(depth < 0):
-        raise ValueError(f"depth_m: expected an (H, W) array of finite non-negative depths, got shape {depth.shape}")
-    rng = np.random.default_rng(seed)
-    H, W = depth.shape
-    X, valid = _camera_points(depth, np.asarray(K, dtype=np.float64))
-    normals_px, has_normal = _pixel_normals(X, valid, step=4)
-    tolerance = 0.015 + 0.005 * depth**2
-    cos_tol = np.cos(np.radians(normal_tolerance_deg))
-    min_pixels = int(np.ceil(min_area_fraction * H * W))
-    kernel = np.ones((5, 5), np.uint8)
-    free = valid & has_normal
-    normals, offsets, masks = [], [], []
-    barren = 0       # rounds in a row whose RANSAC plane gave no region large enough
-    while len(masks) < max_planes and barren < _BARREN_ROUNDS:
-        sample = X[::_STRIDE, ::_STRIDE][free[::_STRIDE, ::_STRIDE]]
-        if len(sample) < min_pixels // _STRIDE**2:
-            break
-        (n, d), inliers = _ransac_plane(sample, ransac_threshold_m, rng)
-        if inliers < min_pixels // _STRIDE**2:
-            break
-        near = free & (np.abs(X @ n - d) < tolerance) & (np.abs(normals_px @ n) > cos_tol)
-        region = cv2.morphologyEx(cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_CLOSE, kernel), cv2.MORPH_OPEN, kernel)
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(region & free.astype(np.uint8), connectivity=4)
-        found = [c for c in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_pixels) if c > 0]
-        for c in found[: max_planes - len(masks)]:
-            mask = labels == c
-            n_c, d_c = _fit(X[mask])
-            normals.append(n_c)
-            offsets.append(d_c)
-            masks.append(mask)
-        barren = 0 if found else barren + 1
-        free &= ~(near | region.astype(bool))
-    if not masks:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros((0, H, W), dtype=bool)
-    return np.array(normals), np.array(offsets), np.array(masks)
-
-
-def _project(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, shape) -> tuple:
+def _project(points: np.ndarray, pose: Pose, K: np.ndarray, shape) -> tuple:
     """Pixels (row, col) of camera-1 points (N, 3) in camera 2, their view-2 depths, and which land in the image."""
-    Y = points @ R.T + t
+    Y = points @ pose.R.T + pose.t
     z = Y[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        col = np.rint(K[0, 0] * Y[:, 0] / z + K[0, 2])
+        col = np.rint(K[0, 0] * Y[:, 0] / z + K[0, 1] * Y[:, 1] / z + K[0, 2])
         row = np.rint(K[1, 1] * Y[:, 1] / z + K[1, 2])
     inside = (z > 1e-6) & (col >= 0) & (col < shape[1]) & (row >= 0) & (row < shape[0])
     return row[inside].astype(np.int64), col[inside].astype(np.int64), z[inside], inside
 
 
-def match_planes_by_pose(planes1, masks1, depth1, planes2, masks2, depth2, pose: Pose, K, *, angle_deg: float = 10.0,
-                         offset_m: float = 0.10, min_shared_pixels: int = 200) -> np.ndarray:
+def match_planes_by_pose(planes1: PlaneSet, depth1, planes2: PlaneSet, depth2, pose: Pose, K, *,
+                         angle_deg: float = 10.0, offset_m: float = 0.10, min_shared_pixels: int = 200) -> np.ndarray:
     """True correspondences (K, 2) between the depth planes of two views with the ground-truth pose.
 
-    planes1, planes2: (normals (P, 3), offsets (P,)); masks (P, H, W); depths (H, W) metres. Plane a
-    and b may correspond when a warped into view 2 agrees with b (normals within ``angle_deg``,
-    offsets within ``offset_m``); their score is the number of a's pixels whose projection into view 2
-    is confirmed by view 2's depth (within max(5 cm, 5 %)) and lands in b's mask (every fourth pixel
-    counted four times); the Hungarian assignment keeps pairs that share at least
-    ``min_shared_pixels``.
+    planes1, planes2: ``PlaneSet``s with (P, H, W) masks; depths (H, W) metres (0 = none); pose:
+    ``cam2_from_cam1``; K (3, 3) of both. Plane a and b may correspond when a warped into view 2
+    agrees with b (normals within ``angle_deg``, offsets within ``offset_m``); their score is the
+    number of a's pixels whose projection into view 2 is confirmed by view 2's depth (within
+    max(5 cm, 5 %)) and lands in b's mask (every fourth pixel counted four times); the Hungarian
+    assignment keeps pairs that share at least ``min_shared_pixels``.
     """
     from scipy.optimize import linear_sum_assignment
 
-    (n1, d1), (n2, d2) = planes1, planes2
-    if len(n1) == 0 or len(n2) == 0:
+    from planegeom.rgbd import lift_depth
+
+    if len(planes1) == 0 or len(planes2) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    R, t = pose.R, pose.t
-    X1, _ = _camera_points(depth1, K)
-    wn, wd = warp_planes(n1, d1, R, t)
+    n2, d2 = planes2.normals, planes2.offsets
+    X1, _ = lift_depth(depth1, K)
+    wn, wd = warp_planes(planes1.normals, planes1.offsets, pose.R, pose.t)
     agree = (np.degrees(np.arccos(np.clip(wn @ n2.T, -1.0, 1.0))) <= angle_deg) & (np.abs(wd[:, None] - d2[None]) <= offset_m)
-    score = np.zeros((len(n1), len(n2)))
+    score = np.zeros((len(planes1), len(planes2)))
     for a in np.flatnonzero(agree.any(axis=1)):
-        row, col, z, _ = _project(X1[masks1[a]][::4], R, t, K, depth2.shape)
+        row, col, z, _ = _project(X1[planes1.masks[a]][::4], pose, K, depth2.shape)
         seen = depth2[row, col]
         confirmed = (seen > 0) & (np.abs(seen - z) < np.maximum(0.05, 0.05 * z))
         for b in np.flatnonzero(agree[a]):
-            score[a, b] = 4 * np.count_nonzero(masks2[b][row[confirmed], col[confirmed]])
+            score[a, b] = 4 * np.count_nonzero(planes2.masks[b][row[confirmed], col[confirmed]])
     rows, cols = linear_sum_assignment(-score)
     keep = score[rows, cols] >= min_shared_pixels
     return np.stack([rows[keep], cols[keep]], axis=1).astype(np.int64)
@@ -242,11 +134,13 @@ def project_plane_masks(masks1, depth1, pose: Pose, K, shape) -> np.ndarray:
     depth buffer (the nearest point of each pixel wins), each plane's pixels closed by a 5 x 5 kernel."""
     import cv2
 
-    X1, valid = _camera_points(depth1, K)
+    from planegeom.rgbd import lift_depth
+
+    X1, valid = lift_depth(depth1, K)
     label = np.full(depth1.shape, -1, dtype=np.int64)
     for a, m in enumerate(masks1):
         label[m] = a
-    row, col, z, inside = _project(X1[valid], pose.R, pose.t, K, shape)
+    row, col, z, inside = _project(X1[valid], pose, K, shape)
     lab = label[valid][inside]
     order = np.argsort(-z, kind="stable")              # far first, so the nearest point is written last
     nearest = np.full(shape, -1, dtype=np.int64)
@@ -258,115 +152,74 @@ def project_plane_masks(masks1, depth1, pose: Pose, K, shape) -> np.ndarray:
 
 # The real frames --------------------------------------------------------------------------------------
 
-def _read_log(path: Path) -> list[np.ndarray]:
-    """Camera-to-world 4 x 4 poses of a Redwood / Open3D ``.log`` trajectory (a header line, then 4 rows)."""
-    rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
-    return [np.array(rows[i + 1: i + 5], dtype=float) for i in range(0, len(rows) - 4, 5)]
-
-
-def _rgb(path: Path) -> np.ndarray:
-    import cv2
-
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError(f"data_root: cannot read the image {path}")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def _depth(path: Path, scale: float) -> np.ndarray:
-    import cv2
-
-    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if depth is None:
-        raise ValueError(f"data_root: cannot read the depth image {path}")
-    return depth.astype(np.float64) / scale
-
-
-def _relative(world_from_1: np.ndarray, world_from_2: np.ndarray) -> Pose:
-    T = np.linalg.inv(world_from_2) @ world_from_1
-    return Pose(T[:3, :3], T[:3, 3])
-
-
-def _tum_world_from_camera(times, groundtruth: np.ndarray) -> list[np.ndarray]:
-    """Camera-to-world poses at image times from TUM's trajectory (time, t, quaternion x y z w): linear
-    position and slerp rotation between samples; before the first sample, position extrapolated along
-    a line fitted to the first 10 samples and rotation at the first-to-tenth sample's rate."""
+def _tum_world_from_camera(t: float, times: np.ndarray, positions: np.ndarray, quats_xyzw: np.ndarray) -> Pose:
+    """Camera-to-world pose at an image time from TUM's trajectory: linear position and slerp rotation
+    between samples; before the first sample, position extrapolated along a line fitted to the first 10
+    samples and rotation at the first-to-tenth sample's rate (the README's check of frame 1341847980.72)."""
     from scipy.spatial.transform import Rotation, Slerp
 
-    ts, pos, rot = groundtruth[:, 0], groundtruth[:, 1:4], Rotation.from_quat(groundtruth[:, 4:8])
-    out = []
-    for t in times:
-        if t < ts[0]:
-            A = np.c_[ts[:10] - ts[0], np.ones(10)]
-            slope, start = np.linalg.lstsq(A, pos[:10], rcond=None)[0]
-            p = start + slope * (t - ts[0])
-            rate = (rot[9] * rot[0].inv()).as_rotvec() / (ts[9] - ts[0])
-            R = (Rotation.from_rotvec(rate * (t - ts[0])) * rot[0]).as_matrix()
-        else:
-            p = np.array([np.interp(t, ts, pos[:, k]) for k in range(3)])
-            R = Slerp(ts, rot)([t])[0].as_matrix()
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, p
-        out.append(T)
-    return out
+    rot = Rotation.from_quat(quats_xyzw)
+    if t >= times[0]:
+        p = np.array([np.interp(t, times, positions[:, k]) for k in range(3)])
+        return Pose(Slerp(times, rot)([t]).as_matrix()[0], p)
+    A = np.c_[times[:10] - times[0], np.ones(10)]
+    slope, start = np.linalg.lstsq(A, positions[:10], rcond=None)[0]
+    rate = (rot[9] * rot[0].inv()).as_rotvec() / (times[9] - times[0])
+    return Pose((Rotation.from_rotvec(rate * (t - times[0])) * rot[0]).as_matrix(), start + slope * (t - times[0]))
 
 
-def _labelled(source, name, image1, image2, planes1, masks1, planes2, masks2, matches, pose, K) -> LabelledPair:
+def _labelled(source: str, name: str, image1, image2, planes1: PlaneSet, planes2: PlaneSet, matches, pose, K) -> LabelledPair:
     a, b = matches[:, 0], matches[:, 1]
-    problem = PairProblem(PlaneSet(planes1[0][a], planes1[1][a], masks=masks1[a]),
-                          PlaneSet(planes2[0][b], planes2[1][b], masks=masks2[b]),
-                          np.stack([np.arange(len(a))] * 2, axis=1), pose, K, image1, image2)
+    problem = PairProblem(planes1.take(a), planes2.take(b), np.stack([np.arange(len(a))] * 2, axis=1), pose, K,
+                          image1, image2)
     return LabelledPair(problem, pose, source, name)
 
 
-def _icl_pairs(root: Path, frames_cache: dict) -> list[LabelledPair]:
-    folder = root / "icl_nuim_livingroom1_open3d" / "clean_micro"
-    poses = _read_log(folder / "trajectory.log")
-    with open(folder / "pairs.csv") as f:
-        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+def _icl_pairs(root: Path) -> list[LabelledPair]:
+    from planegeom.rgbd import extract_planes, load_rgbd_pairs
 
-    def frame(k: int):
-        if k not in frames_cache:
-            depth = _depth(folder / "depth" / f"{k:05d}.png", 1000.0)
-            n, d, m = planes_from_depth(depth, _ICL_K)
-            frames_cache[k] = (_rgb(folder / "image" / f"{k:05d}.jpg"), depth, (n, d), m)
-        return frames_cache[k]
-
+    planes: dict[str, PlaneSet] = {}
     out = []
-    for r in rows:
-        a, b = int(r["frame_a"]), int(r["frame_b"])
-        (im1, dep1, pl1, m1), (im2, dep2, pl2, m2) = frame(a), frame(b)
-        pose = _relative(poses[a], poses[b])
-        matches = match_planes_by_pose(pl1, m1, dep1, pl2, m2, dep2, pose, _ICL_K)
-        out.append(_labelled("icl-nuim", f"{a}-{b}", im1, im2, pl1, m1, pl2, m2, matches, pose, _ICL_K))
+    for pair in load_rgbd_pairs(root / _ICL_FOLDER, REAL_SOURCES[0]):
+        if pair.missing:
+            raise ValueError(f"data_root: the ICL-NUIM pair {pair.name} cannot be read: {pair.missing}")
+        f1, f2 = pair.frame1, pair.frame2
+        for f in (f1, f2):
+            if f.name not in planes:
+                planes[f.name] = extract_planes(f).planes
+        p1, p2 = planes[f1.name], planes[f2.name]
+        matches = match_planes_by_pose(p1, f1.depth, p2, f2.depth, pair.gt_pose, f1.K)
+        out.append(_labelled(REAL_SOURCES[0], pair.name, f1.image, f2.image, p1, p2, matches, pair.gt_pose, f1.K))
     return out
 
 
 def _tum_pairs(root: Path) -> list[LabelledPair]:
-    folder = root / "tum_fr3_long_office_household"
+    from planegeom.rgbd import PlaneExtractionOptions, extract_planes, read_colour, read_frame, read_tum_trajectory
+    from planegeom.rgbd.datasets import TUM_DEPTH_SCALE, TUM_FR3_K
+
+    min_area = PlaneExtractionOptions().min_area_fraction    # a projected plane as large as an extracted one
+    folder = root / _TUM_FOLDER
     names = sorted(p.stem for p in (folder / "rgb").glob("*.png"))
     if _TUM_DEPTH_FRAME not in names:
         raise ValueError(f"data_root: {folder} lacks the frame {_TUM_DEPTH_FRAME} that has depth")
-    world = dict(zip(names, _tum_world_from_camera([float(n) for n in names], np.loadtxt(folder / "groundtruth.txt"))))
-    depth = _depth(folder / "depth" / f"{_TUM_DEPTH_FRAME}.png", 5000.0)
-    image1 = _rgb(folder / "rgb" / f"{_TUM_DEPTH_FRAME}.png")
-    n1, d1, m1 = planes_from_depth(depth, _TUM_K)
+    trajectory = read_tum_trajectory(folder / "groundtruth.txt")
+    frame = read_frame(folder / "depth" / f"{_TUM_DEPTH_FRAME}.png", folder / "rgb" / f"{_TUM_DEPTH_FRAME}.png",
+                       TUM_FR3_K, TUM_DEPTH_SCALE, f"{REAL_SOURCES[1]}/{_TUM_DEPTH_FRAME}")
+    planes1 = extract_planes(frame).planes
+    world1 = _tum_world_from_camera(float(_TUM_DEPTH_FRAME), *trajectory)
     out = []
     for name in names:
         if name == _TUM_DEPTH_FRAME:
             continue
-        pose = _relative(world[_TUM_DEPTH_FRAME], world[name])
-        m2 = project_plane_masks(m1, depth, pose, _TUM_K, depth.shape)
-        n2, d2 = warp_planes(n1, d1, pose.R, pose.t)
-        seen = np.flatnonzero((m2.reshape(len(m2), -1).sum(axis=1) >= _MIN_AREA_FRACTION * depth.size) & (d2 > 0))
-        matches = np.stack([seen, seen], axis=1)
-        out.append(_labelled("tum-fr3", f"{_TUM_DEPTH_FRAME[-9:]}-{name[-9:]}", image1, _rgb(folder / "rgb" / f"{name}.png"),
-                             (n1, d1), m1, (n2, d2), m2, matches, pose, _TUM_K))
+        pose = _tum_world_from_camera(float(name), *trajectory).inverse().compose(world1)
+        masks2 = project_plane_masks(planes1.masks, frame.depth, pose, frame.K, frame.depth.shape)
+        n2, d2 = warp_planes(planes1.normals, planes1.offsets, pose.R, pose.t)
+        seen = np.flatnonzero((masks2.reshape(len(masks2), -1).sum(axis=1) >= min_area * frame.depth.size) & (d2 > 0))
+        planes2 = PlaneSet(n2[seen], d2[seen], masks=masks2[seen])
+        out.append(_labelled(REAL_SOURCES[1], f"{_TUM_DEPTH_FRAME[-9:]}-{name[-9:]}", frame.image,
+                             read_colour(folder / "rgb" / f"{name}.png"), planes1.take(seen), planes2,
+                             np.stack([np.arange(len(seen))] * 2, axis=1), pose, frame.K))
     return out
-
-
-#: The real sources, in the order ``real_pairs`` gives them.
-REAL_SOURCES = ("icl-nuim", "tum-fr3")
 
 
 def real_pairs(data_root: Path | str | None = None, sources=REAL_SOURCES) -> list[LabelledPair]:
@@ -376,12 +229,11 @@ def real_pairs(data_root: Path | str | None = None, sources=REAL_SOURCES) -> lis
     sources = tuple(sources)
     if not sources or any(s not in REAL_SOURCES for s in sources):
         raise ValueError(f"sources: expected some of {REAL_SOURCES}, got {sources!r}")
-    needs = {"icl-nuim": "icl_nuim_livingroom1_open3d/clean_micro/pairs.csv",
-             "tum-fr3": "tum_fr3_long_office_household/groundtruth.txt"}
+    needs = {"icl-nuim": f"{_ICL_FOLDER}/pairs.csv", "tum-fr3": f"{_TUM_FOLDER}/groundtruth.txt"}
     for source in sources:
         if not (root / needs[source]).is_file():
             raise ValueError(f"data_root: {root} has no {needs[source]} (set PLANEGEOM_SHARED or pass --data-root)")
-    return ((_icl_pairs(root, {}) if "icl-nuim" in sources else [])
+    return ((_icl_pairs(root) if "icl-nuim" in sources else [])
             + (_tum_pairs(root) if "tum-fr3" in sources else []))
 
 
@@ -604,20 +456,16 @@ def format_sift_realism(report: dict) -> str:
     return "\n".join(out)
 
 
-def write_json(report: dict, path) -> None:
-    """Write the report to ``path`` atomically (a temporary file beside it, then a rename)."""
-    import json
-    import tempfile
+def sift_realism_headline(report: dict) -> dict[str, str]:
+    """The results-record headline: the per-plane quantiles and zero share, real and synthetic."""
+    def line(s: dict) -> str:
+        q = s["plane_quantiles"]
+        return (f"{s['pairs']} pairs, {s['planes']} planes: q50 / q75 / q90 {q[1]:g} / {q[2]:g} / {q[3]:g}, "
+                f"zero {s['zero_pct']:.0f} %, >= 12 {s['enough_pct']:.0f} %")
 
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(report, f, indent=1)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it private; the report is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    out = {"real": line(report["real"]["summary"]["all"])}
+    synth = report.get("synthetic")
+    if synth:
+        out[f"{synth['preset']}, rotations as the real pairs"] = (
+            line(synth["rotation_matched"]) + f", KS distance {synth['rotation_matched_distance_to_real']:.3f}")
+    return out

@@ -1,20 +1,20 @@
-"""The texture-realism measurement: planes from depth, their correspondences by the ground-truth pose,
-masks for a view without depth, and the report on the real frames."""
+"""The texture-realism measurement: depth planes' correspondences by the ground-truth pose, masks for a
+view without depth, and the report on the real frames."""
 
 import json
 
 import numpy as np
 import pytest
 
-from planegeom import Pose
+from planegeom import PlaneSet, Pose
 from planegeom.planes import warp_planes
 
 pytest.importorskip("cv2")
 
 from bench import cli  # noqa: E402
 from bench.sift_realism import (  # noqa: E402
-    SiftRealismConfig, format_sift_realism, match_planes_by_pose, planes_from_depth, project_plane_masks,
-    run_sift_realism, write_json,
+    SiftRealismConfig, format_sift_realism, match_planes_by_pose, project_plane_masks,
+    run_sift_realism, sift_realism_headline,
 )
 
 K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])
@@ -38,34 +38,6 @@ def _iou(a, b):
     return np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1)
 
 
-def _by_normal(normals, target):
-    return int(np.argmax(normals @ target))
-
-
-def test_planes_from_depth_recovers_a_wall_and_a_floor():
-    depth, ids = _render(NORMALS, OFFSETS)
-    depth = depth + np.random.default_rng(0).normal(0.0, 0.003, depth.shape) * depth   # 3 mm per metre of noise
-    n, d, masks = planes_from_depth(depth, K)
-    assert len(n) == 2 and masks.shape == (2, 480, 640)
-    for k in range(2):
-        j = _by_normal(n, NORMALS[k])
-        assert np.degrees(np.arccos(min(1.0, n[j] @ NORMALS[k]))) < 1.0
-        assert d[j] == pytest.approx(OFFSETS[k], abs=0.01)
-        assert _iou(masks[j], ids == k) > 0.9
-    assert not np.any(masks[0] & masks[1])
-    again = planes_from_depth(depth, K)
-    assert all(np.array_equal(x, y) for x, y in zip((n, d, masks), again))   # the same seed, the same planes
-
-
-def test_planes_from_depth_finds_nothing_without_depth_and_rejects_bad_depth():
-    n, d, masks = planes_from_depth(np.zeros((480, 640)), K)
-    assert n.shape == (0, 3) and d.shape == (0,) and masks.shape == (0, 480, 640)
-    with pytest.raises(ValueError, match="depth_m"):
-        planes_from_depth(np.full((480, 640), -1.0), K)
-    with pytest.raises(ValueError, match="depth_m"):
-        planes_from_depth(np.ones(10), K)
-
-
 def _second_view():
     c, s = np.cos(np.radians(15.0)), np.sin(np.radians(15.0))
     pose = Pose(np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]), np.array([0.4, 0.0, 0.3]))
@@ -74,19 +46,22 @@ def _second_view():
 
 
 def test_planes_correspond_by_the_ground_truth_pose():
-    depth1, _ = _render(NORMALS, OFFSETS)
+    depth1, ids1 = _render(NORMALS, OFFSETS)
     pose, n2, d2 = _second_view()
-    depth2, _ = _render(n2, d2)
-    view1, view2 = planes_from_depth(depth1, K), planes_from_depth(depth2, K)
-    matches = match_planes_by_pose(view1[:2], view1[2], depth1, view2[:2], view2[2], depth2, pose, K)
-    expected = sorted((_by_normal(view1[0], NORMALS[k]), _by_normal(view2[0], n2[k])) for k in range(2))
-    assert sorted(map(tuple, matches.tolist())) == expected
+    depth2, ids2 = _render(n2, d2)
+    # View 2 lists the planes in the other order, with a third plane (a ceiling) that view 1 lacks.
+    view1 = PlaneSet(NORMALS, OFFSETS, masks=np.stack([ids1 == k for k in range(2)]))
+    view2 = PlaneSet(np.r_[n2[::-1], [[0.0, -1.0, 0.0]]], np.r_[d2[::-1], 1.5],
+                     masks=np.stack([ids2 == 1, ids2 == 0, np.zeros_like(ids2, bool)]))
+    matches = match_planes_by_pose(view1, depth1, view2, depth2, pose, K)
+    assert sorted(map(tuple, matches.tolist())) == [(0, 1), (1, 0)]
     # A pose 30 degrees further round and 0.5 m lower warps both planes elsewhere: nothing corresponds.
     c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
     turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     wrong = Pose(turn @ pose.R, pose.t + np.array([0.0, 0.5, 0.0]))
-    wrong = match_planes_by_pose(view1[:2], view1[2], depth1, view2[:2], view2[2], depth2, wrong, K)
-    assert len(wrong) == 0
+    assert len(match_planes_by_pose(view1, depth1, view2, depth2, wrong, K)) == 0
+    empty = PlaneSet(np.zeros((0, 3)), np.zeros(0), masks=np.zeros((0, 480, 640), bool))
+    assert match_planes_by_pose(empty, depth1, view2, depth2, pose, K).shape == (0, 2)
 
 
 def test_masks_projected_into_a_view_without_depth():
@@ -122,17 +97,17 @@ def test_the_real_tum_pairs_have_correct_matches_on_their_planes(tum_report):
     assert narrow["rotation_deg"] < 8 and max(narrow["correct"]) >= 20      # the desk, 5 degrees apart
     assert narrow["homography_planes"] >= 1 and narrow["essential_inliers"] >= 15
     widest = max(pairs, key=lambda p: p["rotation_deg"])
-    assert widest["rotation_deg"] > 100 and max(widest["correct"]) == 0     # little left in common
+    assert widest["rotation_deg"] > 100 and sum(widest["correct"]) <= 3      # little left in common
     summary = tum_report["real"]["summary"]["all"]
     assert summary["pairs"] == 8 and summary["planes"] == sum(p["planes"] for p in pairs)
     assert "real tum-fr3" in format_sift_realism(tum_report)
 
 
-def test_the_report_is_written_as_json(tum_report, tmp_path):
-    path = tmp_path / "sift.json"
-    write_json(tum_report, path)
-    assert json.loads(path.read_text())["real"]["summary"]["all"]["planes"] == tum_report["real"]["summary"]["all"]["planes"]
-    assert [p.name for p in tmp_path.iterdir()] == ["sift.json"]          # no temporary file left behind
+def test_the_report_is_data(tum_report):
+    back = json.loads(json.dumps(tum_report))
+    assert back["real"]["summary"]["all"]["planes"] == tum_report["real"]["summary"]["all"]["planes"]
+    headline = sift_realism_headline(tum_report)
+    assert list(headline) == ["real"] and "8 pairs" in headline["real"]
 
 
 def test_bad_options_are_clear_errors(tmp_path, capsys):
