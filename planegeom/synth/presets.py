@@ -199,8 +199,9 @@ def get_preset(name: str) -> SyntheticPreset:
 #: Raised whenever a change of the generator gives other pairs for some (preset, seed): stored with every
 #: generated set and cache, so a set made by other code is recognised. 2: rooms with several pairs draw
 #: their detections per side at once and share their appearance codes (test sets, one pair per room, kept
-#: their bytes).
-DATA_VERSION = 2
+#: their bytes). 3: three surfaces in four are textured (``RoomConfig.textured_share`` 0.75, was 0.5), so
+#: the RGB images change; everything else keeps its bytes.
+DATA_VERSION = 3
 
 
 def preset_meta(preset: SyntheticPreset, seed: int, n: int) -> dict:

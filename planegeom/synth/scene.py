@@ -93,7 +93,9 @@ class RoomConfig:
     has room); window_count_range: windows attempted (0 to 12, left out when no wall has room);
     corridor_probability: chance that a door opens onto a closed corridor rather than onto nothing;
     textured_share: chance that a surface is textured rather than plain paint (the richness knob;
-    ceilings use half of it); richness_range: texture richness of a textured surface, in (0, 1];
+    ceilings use half of it; 0.75: of 0.25 / 0.5 / 0.65 / 0.75 / 1 on mp3d-train, it brings correct SIFT
+    matches per matched plane closest to the real frames', ``planegeom siftrealism``);
+    richness_range: texture richness of a textured surface, in (0, 1];
     shared_wall_paint_probability: chance that all walls share one paint (else one is an accent wall).
     """
 
@@ -106,7 +108,7 @@ class RoomConfig:
     door_count_range: tuple[int, int] = (0, 2)
     window_count_range: tuple[int, int] = (0, 3)
     corridor_probability: float = 0.8
-    textured_share: float = 0.5
+    textured_share: float = 0.75
     richness_range: tuple[float, float] = (0.4, 1.0)
     shared_wall_paint_probability: float = 0.7
 
