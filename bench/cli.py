@@ -348,12 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sr.add_argument("--preset", default="mp3d-train", help="synthetic preset (rendered with images)")
     sr.add_argument("--pairs", type=int, default=100, help="synthetic pairs (0: the real pairs only)")
-    sr.add_argument("--seed", type=int, default=1)
-    sr.add_argument("--data-root", help="folder of the real frames (default: $PLANEGEOM_SHARED/data/external or ../shared/data/external)")
+    sr.add_argument("--seed", type=int, default=1, help="seed of the synthetic set")
+    sr.add_argument("--data-root", help="folder of the real frames (None: $PLANEGEOM_SHARED/data/external or ../shared/data/external)")
     sr.add_argument("--tolerance", type=float, help="pixels from the ground-truth homography for a correct match "
-                    "(default: planegeom.synth.realism.SIFT_TOLERANCE_PX)")
-    sr.add_argument("--textured-share", type=float, help="replace the rooms' share of textured surfaces (default: the "
-                    "preset's), to calibrate it")
+                    "(None: planegeom.synth.realism.SIFT_TOLERANCE_PX, 8)")
+    sr.add_argument("--textured-share", type=float, help="replace the rooms' share of textured surfaces, to calibrate "
+                    "it (None: the preset's)")
     sr.add_argument("--workers", type=_positive_int, default=1, help="processes generating the synthetic set")
     sr.add_argument("--json", help="also write the results record (bench.results; per-pair counts and summaries) to this JSON file")
     sr.add_argument("--quiet", action="store_true", help="no progress on stderr")
