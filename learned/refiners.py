@@ -50,13 +50,15 @@ PI_WEIGHTS = {family: Path(SHIPPED_WEIGHTS[family]).parent / f"nopesac-pi-{famil
 @dataclass(frozen=True)
 class NopeSACOptions:
     """weights: path of the weights file (str or path-like; None: the shipped weights, when they exist); device: a torch
-    device name; dtype: "float32" or "float64"; batch_size: problems per forward pass (bounds memory:
-    about 0.5 MB per correspondence in float32)."""
+    device name; dtype: "float32" or "float64"; batch_size: problems per forward pass, every pass exactly this
+    many with the same number of matches (so results do not depend on the batch; memory about 0.5 MB per
+    correspondence in float32). 16: small enough that a single problem (one pass of 16) stays cheap, large
+    enough to keep most of the batched throughput."""
 
     weights: str | None = None
     device: str = "cpu"
     dtype: str = "float32"
-    batch_size: int = 256
+    batch_size: int = 16
 
     def __post_init__(self):
         if isinstance(self.weights, os.PathLike):
@@ -136,14 +138,21 @@ class NopeSACRefiner(Refiner):
         return self._heads[key]
 
     def _solve(self, problems):
+        # Problems run in forward passes of one fixed shape: ``batch_size`` problems with the same number of
+        # matches (the last pass of a group filled up with copies of its first problem). torch's CPU kernels
+        # pick their blocking by the tensors' sizes, so a problem's bytes would otherwise depend on the batch
+        # it came in (about 1e-7 in float32); with one shape per match count they do not.
         out = [None] * len(problems)
-        families = sorted({p.template_set for p in problems})
-        for family in families:
-            index = [i for i, p in enumerate(problems) if p.template_set == family]
+        size = self.options.batch_size
+        groups = {}
+        for i, p in enumerate(problems):
+            groups.setdefault((p.template_set, p.num_matches), []).append(i)
+        for (family, _), index in sorted(groups.items()):
             head = self._head_for(family)
-            for start in range(0, len(index), self.options.batch_size):
-                chunk = index[start:start + self.options.batch_size]
-                for i, r in zip(chunk, self._solve_chunk([problems[i] for i in chunk], head)):
+            for start in range(0, len(index), size):
+                chunk = index[start:start + size]
+                filled = chunk + [chunk[0]] * (size - len(chunk))
+                for i, r in zip(chunk, self._solve_chunk([problems[i] for i in filled], head)):
                     out[i] = r
         return out
 

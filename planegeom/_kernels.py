@@ -56,6 +56,42 @@ def scal_out(x: np.ndarray) -> np.ndarray:
 # --- small linear algebra ----------------------------------------------------------------------
 
 
+def ordered_sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Sum of x along ``axis``, adding the entries one after another in index order, starting from +0.
+
+    numpy's ``sum`` and ``einsum`` group the terms by the array's length and memory layout (pairwise
+    and SIMD summation), so a problem's total would change in its last bits with the batch it sits in
+    and with the padding after it. Here a total depends only on its own entries, and zero padding after
+    them adds nothing: what makes ``refine(p)`` equal ``refine_batch([..., p, ...])`` byte for byte.
+    """
+    x = np.moveaxis(np.asarray(x), axis, 0)
+    out = np.zeros(x.shape[1:], dtype=np.result_type(x.dtype, np.float64))
+    for row in x:
+        out += row
+    return out
+
+
+def ordered_matsum(w: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """sum_m w[..., m] a[..., m, :, None] b[..., m, None, :] (..., 3, 3), in index order (``ordered_sum``)."""
+    out = np.zeros(np.broadcast_shapes(w.shape[:-1], a.shape[:-2], b.shape[:-2]) + (3, 3))
+    for m in range(w.shape[-1]):
+        out += (w[..., m, None, None] * a[..., m, :, None]) * b[..., m, None, :]
+    return out
+
+
+def ordered_vecsum(w: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """sum_m w[..., m] a[..., m, :] (..., 3), in index order (``ordered_sum``)."""
+    out = np.zeros(np.broadcast_shapes(w.shape[:-1], a.shape[:-2]) + (3,))
+    for m in range(w.shape[-1]):
+        out += w[..., m, None] * a[..., m, :]
+    return out
+
+
+def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a . b over the last axis (3 components), component by component in a fixed order."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
@@ -145,6 +181,7 @@ def polar_newton(Y, max_iterations: int = 30):
     Z <- (g Z + Z^-T / g) / 2 with g = sqrt(|Z^-1|_F / |Z|_F) (Higham, SIAM J. Sci. Stat. Comput.
     1986). Returns (Z, converged (*S)); a row converges once a step changes it by < 1e-10, after
     which quadratic convergence has made the new iterate exact to rounding.
+    A row stops changing once it has converged, so its result does not depend on the other rows.
     """
     z = [Y[i, j] for i in range(3) for j in range(3)]
     converged = np.zeros(Y.shape[2:], dtype=bool)
@@ -158,8 +195,8 @@ def polar_newton(Y, max_iterations: int = 30):
         g = np.sqrt(np.sqrt(sum(c * c for c in inv_t) / sum(a * a for a in z)))
         new = [0.5 * (g * a + c / g) for a, c in zip(z, inv_t)]
         delta = np.maximum.reduce([np.abs(a - b) for a, b in zip(new, z)])
-        z = new
-        converged = delta < 1e-10
+        z = [np.where(converged, a, b) for a, b in zip(z, new)]
+        converged = converged | (delta < 1e-10)
         if converged.all():
             break
     return np.stack(z).reshape((3, 3) + Y.shape[2:]), converged
@@ -190,12 +227,12 @@ def project_to_so3(X):
 def rotation_mean(R, w):
     """Chordal L2 mean of rotations R (3, 3, K, *S) with weights w (K, *S) summing to 1 over K:
     the projection of the weighted sum onto SO(3) (Hartley et al., IJCV 2013)."""
-    return project_to_so3(np.einsum("ijk...,k...->ij...", R, w))
+    return project_to_so3(ordered_sum(R * w, axis=2))
 
 
 def weighted_pose_mean(R, t, w_r, w_t):
     """``rotation_mean`` of R (3, 3, K, N) with w_r, and the w_t-weighted mean of t (3, K, N)."""
-    return rotation_mean(R, w_r), np.einsum("ik...,k...->i...", t, w_t)
+    return rotation_mean(R, w_r), ordered_sum(t * w_t, axis=1)
 
 
 # --- planes and poses --------------------------------------------------------------------------

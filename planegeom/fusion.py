@@ -35,7 +35,7 @@ def _check_hypotheses(R, t, valid):
 
 def _normalised(w: np.ndarray, v: np.ndarray, name: str) -> np.ndarray:
     w = np.where(v, w, 0.0)
-    total = w.sum(axis=-1, keepdims=True)
+    total = kern.ordered_sum(w)[..., None]
     if np.any(total <= 0):
         raise ValueError(f"{name}: every problem needs positive weight on a valid hypothesis")
     return w / total
@@ -93,7 +93,7 @@ def fuse_min_cost(R, t, cost_r, cost_t, valid=None, *, return_index: bool = Fals
     for name, c in (("cost_r", cost_r), ("cost_t", cost_t)):
         c = validate.as_float(c, name)
         if c.shape[:-1] == v.shape:
-            c = c.sum(axis=-1)
+            c = kern.ordered_sum(c)
         if c.shape != v.shape:
             raise ValueError(f"{name}: expected shape {v.shape} or {v.shape} + (M,), got {c.shape}")
         totals.append(c)
@@ -132,7 +132,7 @@ def _rule_soft(R, t, valid, cost_r, cost_t, score_r, score_t):
 
 
 def _rule_min_cost(R, t, valid, cost_r, cost_t, score_r, score_t):
-    return _take(R, t, _argmin_valid(cost_r.sum(-1), valid), _argmin_valid(cost_t.sum(-1), valid))
+    return _take(R, t, _argmin_valid(kern.ordered_sum(cost_r), valid), _argmin_valid(kern.ordered_sum(cost_t), valid))
 
 
 def _rule_max_score(R, t, valid, cost_r, cost_t, score_r, score_t):

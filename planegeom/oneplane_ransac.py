@@ -74,7 +74,7 @@ analytic_hypotheses.trusted_output = True
 def _masked_softmax(x: np.ndarray, v: np.ndarray) -> np.ndarray:
     x = np.where(v, x, -np.inf)
     e = np.exp(x - x.max(axis=-1, keepdims=True))
-    return e / e.sum(axis=-1, keepdims=True)
+    return e / kern.ordered_sum(e)[..., None]
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class SoftInlierScorer:
             np.exp(x, out=x)
             if not np.all(corr_valid):
                 x *= corr_valid[..., None, :]
-            out.append(_masked_softmax(x.sum(axis=-1) / self.temperature, hyp_valid))
+            out.append(_masked_softmax(kern.ordered_sum(x) / self.temperature, hyp_valid))
         return out[0], out[1]
 
 

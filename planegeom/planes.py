@@ -143,7 +143,7 @@ def _observed(sv: np.ndarray, tol: float) -> np.ndarray:
 
 
 def _normal_rank(n: np.ndarray, w: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    G = np.einsum("...m,...mi,...mj->...ij", w, n, n)
+    G = kern.ordered_matsum(w, n, n)
     lam = np.linalg.eigvalsh(G)[..., ::-1]
     sv = np.sqrt(np.clip(lam, 0.0, None))
     return _observed(sv, tol).sum(axis=-1), sv

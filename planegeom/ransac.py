@@ -1,7 +1,8 @@
 """Multi-plane RANSAC: minimal sets of plane correspondences, batched MSAC scoring, least-squares refit.
 
-Candidates are the initial pose plus the closed-form pose of every minimal set of ``sample_size``
-correspondences (all sets when there are few, seeded random sets otherwise). A correspondence is an
+Candidates are the initial pose, the closed-form pose of all correspondences, and the closed-form
+pose of every minimal set of ``sample_size`` correspondences (all sets when there are few, random sets
+seeded from the problem's own content otherwise). A correspondence is an
 inlier of a pose when the warped view-1 normal is within ``angle_threshold_deg`` of the view-2 normal
 and the warped signed offset within ``offset_threshold_m`` of the view-2 offset. The candidate with
 the lowest MSAC cost (Torr and Zisserman, CVIU 2000) is refitted on its inliers by the closed-form
@@ -16,6 +17,8 @@ the textbook minimal solver ``relpose_3pl``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import hashlib
+from functools import lru_cache
 from itertools import combinations
 from math import comb
 
@@ -36,8 +39,9 @@ class RansacOptions:
     sample_size: 2 or 3 correspondences per minimal set; angle_threshold_deg, offset_threshold_m:
     inlier thresholds; max_samples: all minimal sets are tried when there are at most this many,
     otherwise this many random sets per problem; refit_iterations: rounds of inlier refitting;
-    rank_tol: normal-rank threshold of the solvers; seed: random sets are drawn from
-    ``numpy.random.default_rng([seed, problem_index])``, so results do not depend on batching.
+    rank_tol: normal-rank threshold of the solvers; seed: a problem's random sets are drawn from
+    ``numpy.random.default_rng([seed, *_problem_key(...)])``, a hash of its own correspondences and
+    initial pose, so a problem gets the same bytes alone, in any batch, at any position.
     """
 
     sample_size: int = 3
@@ -87,30 +91,69 @@ def _residual_scores(R, t, planes, v, opts):
     e = np.maximum(angle / opts.angle_threshold_deg, off / opts.offset_threshold_m)
     vk = kern.scal_in(v)
     inl = (e <= 1.0) & vk
-    cost = np.sum(np.where(vk, np.minimum(e * e, 1.0), 0.0), axis=1)
+    cost = kern.ordered_sum(np.where(vk, np.minimum(e * e, 1.0), 0.0), axis=1)
     return cost.T, inl.transpose(2, 0, 1)
 
 
-def _samples(N: int, M: int, v: np.ndarray, opts: RansacOptions, offset: int):
-    """Index sets (N, S, s) and their validity (N, S)."""
+@lru_cache(maxsize=256)
+def _all_sets(m: int, s: int) -> np.ndarray:
+    """Every set of ``s`` of the positions 0..m-1 (comb(m, s), s), in lexicographic order."""
+    return np.array(list(combinations(range(m), s)), dtype=np.int64).reshape(-1, s)
+
+
+def _problem_key(n1, d1, n2, d2, R0, t0) -> list[int]:
+    """Four 32-bit words hashed (BLAKE2b) from one problem's float64 bytes: its valid correspondences
+    n1, n2 (m, 3), d1, d2 (m,), in order, and its initial pose R0 (3, 3), t0 (3,). What seeds the
+    problem's random minimal sets, so they depend on its content and nothing else (not on its position
+    in a batch, the batch's padding or the other problems)."""
+    h = hashlib.blake2b(digest_size=16)
+    for x in (n1, d1, n2, d2, R0, t0):
+        h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
+        h.update(b"|")
+    return [int(w) for w in np.frombuffer(h.digest(), dtype="<u4")]
+
+
+def _samples(R0, t0, n1, d1, n2, d2, v, opts: RansacOptions):
+    """Index sets (N, S, s) of each problem's minimal sets and their validity (N, S).
+
+    Per problem, over its m valid correspondences: all comb(m, s) sets when there are at most
+    ``max_samples``, else ``max_samples`` random sets drawn from ``default_rng([seed, *_problem_key])``.
+    S is the largest count in the chunk; the rows after a problem's own count are invalid.
+    """
+    N, M = v.shape
     s = opts.sample_size
-    if M < s:
-        return np.zeros((N, 0, s), int), np.zeros((N, 0), bool)
-    if comb(M, s) <= opts.max_samples:
-        idx = np.broadcast_to(np.array(list(combinations(range(M), s))), (N, comb(M, s), s))
-    else:
-        keys = np.stack([np.random.default_rng([opts.seed, offset + i]).random((opts.max_samples, M)) for i in range(N)])
-        keys = np.where(v[:, None, :], keys, np.inf)  # invalid correspondences sort last
-        idx = np.argsort(keys, axis=-1, kind="stable")[..., :s]
-    ok = np.all(np.take_along_axis(np.broadcast_to(v[:, None, :], idx.shape[:2] + (M,)), idx, axis=-1), axis=-1)
+    per_problem = []
+    for b in range(N):
+        pos = np.flatnonzero(v[b])
+        m = len(pos)
+        if m < s:
+            per_problem.append(np.zeros((0, s), np.int64))
+        elif comb(m, s) <= opts.max_samples:
+            per_problem.append(pos[_all_sets(m, s)])
+        else:
+            rng = np.random.default_rng([opts.seed, *_problem_key(n1[b, pos], d1[b, pos], n2[b, pos], d2[b, pos], R0[b], t0[b])])
+            keys = rng.random((opts.max_samples, m))
+            per_problem.append(pos[np.argsort(keys, axis=-1, kind="stable")[:, :s]])
+    S = max(len(x) for x in per_problem) if per_problem else 0
+    idx = np.zeros((N, S, s), np.int64)
+    ok = np.zeros((N, S), bool)
+    for b, x in enumerate(per_problem):
+        idx[b, :len(x)] = x
+        ok[b, :len(x)] = True
     return idx, ok
 
 
-def _ransac_chunk(R0, t0, n1, d1, n2, d2, v, opts, offset):
+def _ransac_chunk(R0, t0, n1, d1, n2, d2, v, opts):
     N, M = v.shape
-    idx, ok = _samples(N, M, v, opts, offset)
+    idx, ok = _samples(R0, t0, n1, d1, n2, d2, v, opts)
     S = idx.shape[1]
-    cand_R, cand_t = R0[:, None], t0[:, None]
+    # Candidates: 0 the initial pose; 1 the closed form on every valid correspondence (exact on outlier-free
+    # data, where each set of 2 leaves a direction to the initial pose and the inliers of its pose can
+    # observe that direction too weakly, below rank_tol, for a refit to correct it); then the minimal sets.
+    all_R, all_t, _ = _closed_form(n1, d1, n2, d2, v.astype(np.float64), R0, t0, opts.rank_tol)
+    cand_R = np.concatenate([R0[:, None], all_R[:, None]], axis=1)
+    cand_t = np.concatenate([t0[:, None], all_t[:, None]], axis=1)
+    cand_ok = np.stack([np.ones(N, bool), v.sum(axis=1) >= opts.sample_size], axis=1)
     if S:
         gather = lambda x: np.take_along_axis(x[:, None, ...], idx.reshape(N, S, -1, *([1] * (x.ndim - 2))), axis=2)
         sn1, sn2 = gather(n1), gather(n2)
@@ -120,10 +163,10 @@ def _ransac_chunk(R0, t0, n1, d1, n2, d2, v, opts, offset):
                                  np.broadcast_to(t0[:, None], (N, S, 3)), opts.rank_tol)
         cand_R = np.concatenate([cand_R, sR], axis=1)
         cand_t = np.concatenate([cand_t, st], axis=1)
+        cand_ok = np.concatenate([cand_ok, ok], axis=1)
     planes = (kern.vec_in(n1), kern.scal_in(d1), kern.vec_in(n2), kern.scal_in(d2))
     cost, inl = _residual_scores(cand_R, cand_t, planes, v, opts)
-    cand_ok = np.concatenate([np.ones((N, 1), bool), ok], axis=1)
-    best = np.argmin(np.where(cand_ok, cost, np.inf), axis=1)
+    best = np.argmin(np.where(cand_ok, cost, np.inf), axis=1)  # exact ties: the lowest candidate index
     rows = np.arange(N)
     R, t, best_cost, best_inl = cand_R[rows, best], cand_t[rows, best], cost[rows, best], inl[rows, best]
     for _ in range(opts.refit_iterations):
@@ -166,7 +209,7 @@ def ransac_planes(R0, t0, n1, d1, n2, d2, valid=None, *, options: RansacOptions 
     for a in range(0, N, chunk_size):
         b = min(N, a + chunk_size)
         parts.append(_ransac_chunk(R0f[a:b], t0f[a:b], flat["n1"][a:b], flat["d1"][a:b], flat["n2"][a:b],
-                                   flat["d2"][a:b], vf[a:b], options, a))
+                                   flat["d2"][a:b], vf[a:b], options))
     if not parts:
         parts = [(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, M), bool), np.zeros(0), np.zeros(0, int), np.zeros(0, bool))]
     R, t, inl, cost, ns, init = (np.concatenate(x, axis=0) for x in zip(*parts))

@@ -133,7 +133,7 @@ def rotation_mean(R, weights=None, valid=None) -> np.ndarray:
     w = np.ones(shape) if weights is None else validate.weights(weights, "weights", shape)
     if valid is not None:
         w = np.where(validate.mask(valid, "valid", shape), w, 0.0)
-    total = w.sum(axis=-1)
+    total = kern.ordered_sum(w)
     if np.any(total <= 0):
         raise ValueError("weights: every rotation set needs at least one valid row with positive weight")
     return _rotation_mean(R, w / total[..., None])

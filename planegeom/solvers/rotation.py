@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._inputs import solver_inputs
+from .. import _kernels as kern
 from ..planes import DEFAULT_RANK_TOL, _normal_rank
 from ..rotations import _align
 
@@ -29,7 +30,7 @@ class RotationFit:
 
 def _kabsch(n1: np.ndarray, n2: np.ndarray, w: np.ndarray) -> np.ndarray:
     # argmax_R sum_j w_j n2_j . (R n1_j): with H = sum_j w_j n2_j n1_j^T = U S V^T, R = U diag(1, 1, det(U V^T)) V^T.
-    H = np.einsum("...m,...mi,...mj->...ij", w, n2, n1)
+    H = kern.ordered_matsum(w, n2, n1)  # in index order: independent of the batch and its padding
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(U @ Vt))
     U[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]
@@ -42,10 +43,10 @@ def _common_directions(n1: np.ndarray, n2: np.ndarray, w: np.ndarray):
     if n1.shape[-2] == 0:
         return [np.zeros(n1.shape[:-2] + (3,))] * 2
     ref = np.take_along_axis(n1, np.argmax(w, axis=-1)[..., None, None], axis=-2)
-    s = np.where((n1 * ref).sum(axis=-1) < 0, -w, w)
+    s = np.where(kern.rowdot(n1, ref) < 0, -w, w)
     out = []
     for n in (n1, n2):
-        m = np.einsum("...m,...mi->...i", s, n)
+        m = kern.ordered_vecsum(s, n)
         norm = np.linalg.norm(m, axis=-1, keepdims=True)
         out.append(m / np.where(norm > 0, norm, 1.0))
     return out

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._inputs import solver_inputs
+from .. import _kernels as kern
 from ..planes import DEFAULT_RANK_TOL, _observed
 
 __all__ = ["TranslationFit", "relpose_translation_from_offsets"]
@@ -28,15 +29,17 @@ class TranslationFit:
 def _translation_from_offsets(n, d1, d2, w, t0, rank_tol):
     # The plane offset equation of a warped view-1 plane, d1 + n . t = d2 (n = R n1 ~ n2), is linear in t.
     # Directions with singular value <= rank_tol * sigma_max are not observable; t keeps t0 there.
-    G = np.einsum("...m,...mi,...mj->...ij", w, n, n)
-    r = d2 - d1 - np.einsum("...mi,...i->...m", n, t0)
-    g = np.einsum("...m,...mi,...m->...i", w, n, r)
+    # Ordered sums over the correspondences: a problem's result does not depend on its batch or padding.
+    G = kern.ordered_matsum(w, n, n)
+    r = d2 - d1 - kern.rowdot(n, t0[..., None, :])
+    g = kern.ordered_vecsum(w * r, n)
     lam, V = np.linalg.eigh(G)
     lam, V = lam[..., ::-1], V[..., :, ::-1]
     sv = np.sqrt(np.clip(lam, 0.0, None))
     keep = _observed(sv, rank_tol)
     inv = np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0)
-    dt = np.einsum("...ik,...k,...jk,...j->...i", V, inv, V, g)
+    coef = inv * kern.rowdot(np.swapaxes(V, -1, -2), g[..., None, :])  # (V^T g)_k / lambda_k
+    dt = kern.rowdot(V, coef[..., None, :])
     return t0 + dt, keep.sum(axis=-1), sv
 
 

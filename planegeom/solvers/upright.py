@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _kernels as kern
 from .. import validate
 from ..planes import DEFAULT_RANK_TOL
 from ._inputs import solver_inputs
@@ -45,10 +46,11 @@ def rotation_about_axis(axis: np.ndarray, angle) -> np.ndarray:
 
 def _yaw_terms(axis, x, y, w):
     # A, B of the objective A cos θ + B sin θ for pairs x -> y (..., M, 3) weighted by w (..., M).
-    ax_ = x @ axis
-    ay = y @ axis
-    A = np.einsum("...m,...m->...", w, np.einsum("...i,...i->...", x, y) - ax_ * ay)
-    B = np.einsum("...m,...m->...", w, np.einsum("...i,...i->...", y, np.cross(axis, x)))
+    # Component-wise products and ordered sums: a problem's terms do not depend on its batch or padding.
+    ax_ = kern.rowdot(x, axis)
+    ay = kern.rowdot(y, axis)
+    A = kern.ordered_sum(w * (kern.rowdot(x, y) - ax_ * ay))
+    B = kern.ordered_sum(w * kern.rowdot(y, np.cross(axis, x)))
     return A, B
 
 
@@ -63,7 +65,7 @@ def nearest_rotation_about_axis(R, axis) -> np.ndarray:
 
 def _rotation_about_axis(n1, n2, w, R0, axis, rank_tol):
     A, B = _yaw_terms(axis, n1, n2, w)
-    informed = np.hypot(A, B) > rank_tol * np.maximum(w.sum(-1), 1e-300)
+    informed = np.hypot(A, B) > rank_tol * np.maximum(kern.ordered_sum(w), 1e-300)
     R_data = rotation_about_axis(axis, np.arctan2(B, A))
     R_prior = nearest_rotation_about_axis(R0, axis)
     return np.where(informed[..., None, None], R_data, R_prior), ~informed
@@ -97,6 +99,6 @@ class upright_hypotheses:  # noqa: N801 - used like the function-style generator
     def __call__(self, R0, t0, n1, d1, n2, d2, valid):
         w = valid.astype(np.float64)[..., None]
         R, _ = _rotation_about_axis(n1[..., None, :], n2[..., None, :], w, R0[..., None, :, :], self.axis, self.rank_tol)
-        r = d2 - d1 - np.einsum("...mi,...i->...m", n2, t0)
+        r = d2 - d1 - kern.rowdot(n2, t0[..., None, :])
         t = t0[..., None, :] + r[..., None] * n2
         return R, t

@@ -246,3 +246,39 @@ def _bad_inputs():
 def test_bad_input_raises_value_error_naming_argument(name, kwargs):
     with pytest.raises(ValueError, match=name):
         pg.ransac_planes(**kwargs)
+
+
+def test_two_plane_sets_recover_exact_data_whose_inliers_are_nearly_rank_2():
+    # Problem 4944 of this set: every 2-set pose is wrong along the direction the initial pose fixes, and the
+    # inliers of the best one observe it with a singular-value ratio of 0.04 (< rank_tol), so refitting them
+    # kept the error (1.5 m); the fit on all correspondences is exact.
+    cfg = pg.synth.RandomPairsConfig(num_planes=8, outlier_ratio=0, normal_noise_deg=0, offset_noise_m=0)
+    P = pg.synth.random_pairs(5000, cfg, seed=3)
+    for name in ("ransac-2pl", "ransac-3pl"):
+        res = pg.refiners.get(name).refine(_problem_of(P, 4944))
+        np.testing.assert_allclose(res.pose.t, P.t_gt[4944], atol=1e-9)
+        np.testing.assert_allclose(res.pose.R, P.R_gt[4944], atol=1e-9)
+        assert res.inliers.all()
+
+
+def _problem_of(P, b):
+    return pg.PairProblem(pg.PlaneSet(P.n1[b], P.d1[b]), pg.PlaneSet(P.n2[b], P.d2[b]), np.stack([np.arange(P.n1.shape[1])] * 2, 1),
+                          pg.Pose(P.R0[b], P.t0[b]))
+
+
+@pytest.mark.parametrize("sample_size", [2, 3])
+@given(seed=seeds)
+@settings(max_examples=40)
+def test_exact_outlier_free_rank_3_data_gives_the_exact_pose(sample_size, seed):
+    rng = rng_of(seed)
+    M = int(rng.integers(3, 12))
+    R, t = rotations(rng), translations(rng, scale=1.5)
+    n1 = well_spread_normals(rng, M, min_sv_ratio=0.06)
+    n2 = n1 @ R.T
+    d1 = np.abs(n2 @ t) + rng.uniform(0.5, 4.0, M)
+    d2 = d1 + n2 @ t
+    R0, t0 = _initial(rng, R, t, deg=float(rng.uniform(0, 30)), trans=float(rng.uniform(0, 2)))
+    res = pg.ransac_planes(R0, t0, n1, d1, n2, d2, options=pg.RansacOptions(sample_size=sample_size))
+    np.testing.assert_allclose(res.R, R, atol=1e-8)
+    np.testing.assert_allclose(res.t, t, atol=1e-8)
+    assert res.inliers.all()
