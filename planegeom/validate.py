@@ -6,7 +6,10 @@ Tolerances (documented once, used everywhere):
 * rotations: ``max |R^T R - I| <= 1e-6`` (float64) or ``1e-5`` (lower precision), and ``det R > 0``;
 * quaternions: ``| ||q|| - 1 | <= 1e-5`` unless the caller asks for normalisation.
 
-Arrays are returned as float64 (float32 and integer input is accepted and converted).
+Arrays are returned as float64 (float32 and integer input is accepted and converted). float16 is
+refused ("float16 is not supported"): its rounding (about 5e-4 on a unit vector) is far outside the
+unit-norm and rotation tolerances, and accepting it with a looser one would let non-unit data through.
+A required array given as None is a ValueError naming it.
 """
 
 from __future__ import annotations
@@ -27,12 +30,17 @@ def _tolerance(x) -> float:
 
 def as_float(x, name: str, *, trailing: tuple[int, ...] = (), min_ndim: int | None = None) -> np.ndarray:
     """Convert ``x`` to a finite float64 array whose last dimensions are ``trailing``."""
+    if x is None:
+        raise ValueError(f"{name}: required, got None")
     try:
         arr = np.asarray(x)
     except Exception as exc:  # pragma: no cover - numpy raises on ragged input
         raise ValueError(f"{name}: not convertible to an array ({exc})") from None
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
+    if arr.dtype == np.float16:
+        raise ValueError(f"{name}: float16 is not supported (too coarse for unit normals and rotations); "
+                         "pass float32 or float64")
     out = arr.astype(np.float64, copy=False)
     want_ndim = len(trailing) if min_ndim is None else max(min_ndim, len(trailing))
     if out.ndim < want_ndim or (trailing and out.shape[out.ndim - len(trailing):] != trailing):
@@ -107,6 +115,8 @@ def hypotheses(R, t):
 
 def mask(x, name: str, shape: tuple[int, ...]) -> np.ndarray:
     """Boolean array broadcastable to ``shape``, returned broadcast to it."""
+    if x is None:
+        raise ValueError(f"{name}: required, got None")
     arr = np.asarray(x)
     if arr.dtype != np.bool_:
         raise ValueError(f"{name}: expected a boolean mask, got dtype {arr.dtype}")
@@ -212,8 +222,6 @@ def correspondences(valid=None, **planes):
     arrays, cores = {}, {}
     M = None
     for name, x in planes.items():
-        if x is None:
-            continue
         is_normal = name.startswith("n")
         arr = as_float(x, name, trailing=(3,) if is_normal else (), min_ndim=2 if is_normal else 1)
         count = arr.shape[-2] if is_normal else arr.shape[-1]

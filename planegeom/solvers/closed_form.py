@@ -64,6 +64,8 @@ def relpose_3pl(n1, d1, n2, d2, *, R0=None, t0=None, rank_tol: float = DEFAULT_R
     then completed from the prior (R0, t0; default identity) along the free directions.
     """
     for name, x, want in (("n1", n1, (3, 3)), ("n2", n2, (3, 3)), ("d1", d1, (3,)), ("d2", d2, (3,))):
+        if x is None:
+            raise ValueError(f"{name}: required, got None")
         shape = np.shape(x)
         if len(shape) < len(want) or tuple(shape[len(shape) - len(want):]) != want:
             raise ValueError(f"{name}: relpose_3pl takes exactly three correspondences, expected (..., "

@@ -125,7 +125,7 @@ def random_pairs(num_pairs: int, config: RandomPairsConfig = RandomPairsConfig()
         raise ValueError(f"num_pairs: expected a positive integer, got {num_pairs!r}")
     if not isinstance(config, RandomPairsConfig):
         raise ValueError(f"config: expected RandomPairsConfig, got {type(config).__name__}")
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(validate.integer(seed, "seed"))
     B, M, c = int(num_pairs), int(config.num_planes), config
     lo, hi = c.offset_range_m
     R = _rotations(rng, B, c.max_rotation_deg)
