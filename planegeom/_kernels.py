@@ -57,34 +57,28 @@ def scal_out(x: np.ndarray) -> np.ndarray:
 
 
 def ordered_sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Sum of x along ``axis``, adding the entries one after another in index order, starting from +0.
+    """Sum of x along ``axis``, adding the entries one after another in index order (``np.add.accumulate``).
 
     numpy's ``sum`` and ``einsum`` group the terms by the array's length and memory layout (pairwise
     and SIMD summation), so a problem's total would change in its last bits with the batch it sits in
     and with the padding after it. Here a total depends only on its own entries, and zero padding after
-    them adds nothing: what makes ``refine(p)`` equal ``refine_batch([..., p, ...])`` byte for byte.
+    them adds nothing (the final + 0.0 turns a -0 total into +0): what makes ``refine(p)`` equal
+    ``refine_batch([..., p, ...])`` byte for byte.
     """
-    x = np.moveaxis(np.asarray(x), axis, 0)
-    out = np.zeros(x.shape[1:], dtype=np.result_type(x.dtype, np.float64))
-    for row in x:
-        out += row
-    return out
+    x = np.asarray(x)
+    if x.shape[axis] == 0:
+        return np.zeros(np.delete(x.shape, axis % x.ndim).tolist(), dtype=np.result_type(x.dtype, np.float64))
+    return np.add.accumulate(x, axis=axis).take(-1, axis=axis) + 0.0
 
 
 def ordered_matsum(w: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """sum_m w[..., m] a[..., m, :, None] b[..., m, None, :] (..., 3, 3), in index order (``ordered_sum``)."""
-    out = np.zeros(np.broadcast_shapes(w.shape[:-1], a.shape[:-2], b.shape[:-2]) + (3, 3))
-    for m in range(w.shape[-1]):
-        out += (w[..., m, None, None] * a[..., m, :, None]) * b[..., m, None, :]
-    return out
+    return ordered_sum((w[..., None, None] * a[..., :, None]) * b[..., None, :], axis=-3)
 
 
 def ordered_vecsum(w: np.ndarray, a: np.ndarray) -> np.ndarray:
     """sum_m w[..., m] a[..., m, :] (..., 3), in index order (``ordered_sum``)."""
-    out = np.zeros(np.broadcast_shapes(w.shape[:-1], a.shape[:-2]) + (3,))
-    for m in range(w.shape[-1]):
-        out += w[..., m, None] * a[..., m, :]
-    return out
+    return ordered_sum(w[..., None] * a, axis=-2)
 
 
 def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -119,23 +119,23 @@ def fuse_max_score(R, t, score_r, score_t, valid=None, *, return_index: bool = F
 
 
 # The fusion rules of ``oneplane_ransac``, on inputs it has already checked: hypotheses R (..., K, 3, 3),
-# t (..., K, 3), valid (..., K), costs (..., K, M), scores (..., K) -> (R (..., 3, 3), t (..., 3)).
+# t (..., K, 3), valid (..., K), summed costs (..., K), scores (..., K) -> (R (..., 3, 3), t (..., 3)).
 
-def _rule_avg(R, t, valid, cost_r, cost_t, score_r, score_t):
+def _rule_avg(R, t, valid, total_r, total_t, score_r, score_t):
     ones = np.ones(valid.shape)
     return _fuse_weighted(R, t, _normalised(ones, valid, "scorer"), _normalised(ones, valid, "scorer"))
 
 
-def _rule_soft(R, t, valid, cost_r, cost_t, score_r, score_t):
+def _rule_soft(R, t, valid, total_r, total_t, score_r, score_t):
     w_r, w_t = (validate.weights(s, "scorer", valid.shape) for s in (score_r, score_t))
     return _fuse_weighted(R, t, _normalised(w_r, valid, "scorer"), _normalised(w_t, valid, "scorer"))
 
 
-def _rule_min_cost(R, t, valid, cost_r, cost_t, score_r, score_t):
-    return _take(R, t, _argmin_valid(kern.ordered_sum(cost_r), valid), _argmin_valid(kern.ordered_sum(cost_t), valid))
+def _rule_min_cost(R, t, valid, total_r, total_t, score_r, score_t):
+    return _take(R, t, _argmin_valid(total_r, valid), _argmin_valid(total_t, valid))
 
 
-def _rule_max_score(R, t, valid, cost_r, cost_t, score_r, score_t):
+def _rule_max_score(R, t, valid, total_r, total_t, score_r, score_t):
     return _take(R, t, _argmin_valid(-score_r, valid), _argmin_valid(-score_t, valid))
 
 

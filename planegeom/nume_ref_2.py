@@ -202,7 +202,7 @@ def nume_ref_2(R0, t0, n1, d1, n2, d2, options: NumeRef2Options = NumeRef2Option
                         ftol=options.ftol, xtol=options.xtol, gtol=options.gtol)
     R = R0 @ Rotation.from_rotvec(sol.x[:3]).as_matrix()
     # Keep t0 along the directions the warped normals do not observe (the cost does not depend on them).
-    _, sv, Vt = np.linalg.svd(n1 @ R.T)
+    _, sv, Vt = np.linalg.svd(n1 @ R.T, full_matrices=False)  # the full U would be M x M
     observed = Vt[: int(_observed(sv, options.rank_tol).sum())]  # rows of Vt follow the descending sv
     t = t0 + observed.T @ (observed @ (sol.x[3:] - t0))
     return NumeRef2Result(R, t, int(sol.nfev), int(sol.njev or 0), int(sol.status), float(sol.cost))

@@ -24,6 +24,10 @@ from . import validate
 from . import _kernels as kern
 from .fusion import FUSION_RULES, FUSIONS, _take
 
+#: Costs per block when ``oneplane_ransac`` scores hypotheses in blocks (``keep_costs=False``): 2^18
+#: float64 values, 2 MB per array.
+COST_BLOCK = 1 << 18
+
 __all__ = [
     "HypothesisGenerator",
     "HypothesisScorer",
@@ -48,7 +52,13 @@ class HypothesisGenerator(Protocol):
 
 class HypothesisScorer(Protocol):
     """Scores hypotheses from their costs: (cost_r, cost_t (..., K, M), hyp_valid (..., K),
-    corr_valid (..., M)) -> (score_r, score_t (..., K)), non-negative, summing to 1 over valid rows."""
+    corr_valid (..., M)) -> (score_r, score_t (..., K)), non-negative, summing to 1 over valid rows.
+
+    A scorer whose score of a hypothesis depends on the other rows only through a final step over K may
+    also offer ``row_values(cost_r, cost_t, corr_valid) -> (value_r, value_t (..., k))`` for any block
+    of k rows and ``from_row_values(value_r, value_t, hyp_valid) -> (score_r, score_t)``
+    (``SoftInlierScorer`` does); then ``oneplane_ransac`` with ``keep_costs=False`` scores the
+    hypotheses in blocks and its memory stays linear in M."""
 
     def __call__(self, cost_r, cost_t, hyp_valid, corr_valid) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -97,6 +107,10 @@ class SoftInlierScorer:
             validate.finite_scalar(getattr(self, name), name, positive_only=True)
 
     def __call__(self, cost_r, cost_t, hyp_valid, corr_valid):
+        return self.from_row_values(*self.row_values(cost_r, cost_t, corr_valid), hyp_valid)
+
+    def row_values(self, cost_r, cost_t, corr_valid):
+        """The soft inlier counts (..., k) of a block of hypotheses, from their costs (..., k, M)."""
         out = []
         for c, scale in ((cost_r, self.rot_scale), (cost_t, self.trans_scale)):
             x = c * c  # elementwise results keep the memory order of c, which may be a transposed view
@@ -104,8 +118,12 @@ class SoftInlierScorer:
             np.exp(x, out=x)
             if not np.all(corr_valid):
                 x *= corr_valid[..., None, :]
-            out.append(_masked_softmax(kern.ordered_sum(x) / self.temperature, hyp_valid))
+            out.append(kern.ordered_sum(x))
         return out[0], out[1]
+
+    def from_row_values(self, count_r, count_t, hyp_valid):
+        """Scores (..., K) from the soft inlier counts of all K hypotheses: the softmax with ``temperature``."""
+        return _masked_softmax(count_r / self.temperature, hyp_valid), _masked_softmax(count_t / self.temperature, hyp_valid)
 
 
 
@@ -114,18 +132,24 @@ class OnePlaneOptions:
     """Options of ``oneplane_ransac``.
 
     fusion: one of ``FUSIONS``; scorer: the hypothesis scorer (used by max-score and soft);
-    offset_eps: passed to ``plane_costs`` (1e-5 reproduces the official warp).
+    offset_eps: passed to ``plane_costs`` (1e-5 reproduces the official warp); keep_costs: return the
+    (..., K, M) cost matrices (K = M + 1, so memory quadratic in M); with False they are None and, for
+    a scorer with ``row_values`` (see ``HypothesisScorer``), the hypotheses are scored in blocks of
+    about ``COST_BLOCK`` costs, so memory stays linear in M (what the refiners use). Same results.
     """
 
     fusion: str = "soft"
     scorer: Callable = field(default_factory=SoftInlierScorer)
     offset_eps: float = 0.0
+    keep_costs: bool = True
 
     def __post_init__(self):
         validate.option(self.fusion, "fusion", FUSIONS)
         if not callable(self.scorer):
             raise ValueError(f"scorer: expected a callable, got {type(self.scorer).__name__}")
         validate.finite_scalar(self.offset_eps, "offset_eps", nonneg=True)
+        if not isinstance(self.keep_costs, bool):
+            raise ValueError(f"keep_costs: expected True or False, got {self.keep_costs!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,7 +157,9 @@ class OnePlaneResult:
     """Output of ``oneplane_ransac`` (K = M + 1 hypotheses, row 0 the initial pose).
 
     R (..., 3, 3), t (..., 3): the fused pose; hyp_R (..., K, 3, 3), hyp_t (..., K, 3): hypotheses;
-    hyp_valid (..., K); cost_r, cost_t (..., K, M); score_r, score_t (..., K); num_matches (...).
+    hyp_valid (..., K); cost_r, cost_t (..., K, M), or None with ``keep_costs=False``; total_r,
+    total_t (..., K): each hypothesis' summed costs over the valid correspondences; score_r, score_t
+    (..., K); num_matches (...).
     """
 
     R: np.ndarray
@@ -141,8 +167,10 @@ class OnePlaneResult:
     hyp_R: np.ndarray
     hyp_t: np.ndarray
     hyp_valid: np.ndarray
-    cost_r: np.ndarray
-    cost_t: np.ndarray
+    cost_r: np.ndarray | None
+    cost_t: np.ndarray | None
+    total_r: np.ndarray
+    total_t: np.ndarray
     score_r: np.ndarray
     score_t: np.ndarray
     num_matches: np.ndarray
@@ -193,18 +221,42 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
 
     kn1, kn2 = (kern.vec_in(kern.flat(x, lead, (M, 3))) for x in (n1, n2))
     kd1, kd2 = (kern.scal_in(kern.flat(x, lead, (M,))) for x in (d1, d2))
-    kcr, kct = kern.costs(kR, kt, kn1, kd1, kn2, kd2, options.offset_eps)
-    if not kv.all():
-        kcr[:, ~kv] = 0.0
-        kct[:, ~kv] = 0.0
-
-    # Batch-first views for the scorer and the result.
     hyp_R = kern.mat_out(kR).reshape(lead + (K, 3, 3))
     hyp_t = kern.vec_out(kt).reshape(lead + (K, 3))
     hyp_valid = kern.scal_out(hyp_valid_k).reshape(lead + (K,))
-    cost_r = kern.scal_out(kcr).reshape(lead + (K, M))
-    cost_t = kern.scal_out(kct).reshape(lead + (K, M))
-    score_r, score_t = options.scorer(cost_r, cost_t, hyp_valid, v)
+
+    def block_costs(a, b):
+        """Costs (b - a, M, N) of hypotheses a..b-1, zero on padding columns."""
+        kcr, kct = kern.costs(kR[:, :, a:b], kt[:, a:b], kn1, kd1, kn2, kd2, options.offset_eps)
+        if not kv.all():
+            kcr[:, ~kv] = 0.0
+            kct[:, ~kv] = 0.0
+        return kcr, kct
+
+    scorer = options.scorer
+    blocked = not options.keep_costs and hasattr(scorer, "row_values") and hasattr(scorer, "from_row_values")
+    cost_r = cost_t = None
+    if blocked:
+        rows = max(1, COST_BLOCK // max(1, M * N))
+        totals = np.empty((2, K, N))
+        values = np.empty((2, K, N))
+        for a in range(0, K, rows):
+            b = min(K, a + rows)
+            kcr, kct = block_costs(a, b)
+            totals[0, a:b], totals[1, a:b] = kern.ordered_sum(kcr, axis=1), kern.ordered_sum(kct, axis=1)
+            vr, vt = scorer.row_values(kern.scal_out(kcr), kern.scal_out(kct), kern.flat(v, lead, (M,)))
+            values[0, a:b], values[1, a:b] = np.asarray(vr).T, np.asarray(vt).T
+        total_r, total_t = (kern.scal_out(x).reshape(lead + (K,)) for x in totals)
+        score_r, score_t = scorer.from_row_values(*(kern.scal_out(x).reshape(lead + (K,)) for x in values), hyp_valid)
+    else:
+        kcr, kct = block_costs(0, K)
+        # Batch-first views for the scorer and the result.
+        cost_r = kern.scal_out(kcr).reshape(lead + (K, M))
+        cost_t = kern.scal_out(kct).reshape(lead + (K, M))
+        total_r, total_t = kern.ordered_sum(cost_r), kern.ordered_sum(cost_t)
+        score_r, score_t = scorer(cost_r, cost_t, hyp_valid, v)
+        if not options.keep_costs:
+            cost_r = cost_t = None
     score_r = np.asarray(score_r, dtype=np.float64)
     score_t = np.asarray(score_t, dtype=np.float64)
     if score_r.shape != hyp_valid.shape or score_t.shape != hyp_valid.shape:
@@ -213,7 +265,7 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
         raise ValueError("scorer: returned NaN or infinite scores")
 
     # The batch-first views go back to the kernel layout without copies inside the fusion helpers.
-    R, t = FUSION_RULES[options.fusion](hyp_R, hyp_t, hyp_valid, cost_r, cost_t, score_r, score_t)
+    R, t = FUSION_RULES[options.fusion](hyp_R, hyp_t, hyp_valid, total_r, total_t, score_r, score_t)
 
     m = v.sum(axis=-1)
     if np.any(m <= 1):
@@ -222,4 +274,4 @@ def oneplane_ransac(R0, t0, n1, d1, n2, d2, valid=None, *, generator: Hypothesis
         R_s, t_s = _take(hyp_R, hyp_t, single, single)
         R = np.where((m <= 1)[..., None, None], R_s, R)
         t = np.where((m <= 1)[..., None], t_s, t)
-    return OnePlaneResult(R, t, hyp_R, hyp_t, hyp_valid, cost_r, cost_t, score_r, score_t, m)
+    return OnePlaneResult(R, t, hyp_R, hyp_t, hyp_valid, cost_r, cost_t, total_r, total_t, score_r, score_t, m)

@@ -84,15 +84,35 @@ class RansacResult:
     from_initial: np.ndarray
 
 
+#: Residuals per block when scoring candidates (2^18 float64 values, 2 MB per array): memory linear in M.
+RESIDUAL_BLOCK = 1 << 18
+
+
+def _errors(R, t, planes, opts):
+    """Residuals in threshold units (K, M, N) of candidates R (3, 3, K, N), t (3, K, N)."""
+    angle, off = kern.residuals(R, t, *planes)
+    return np.maximum(angle / opts.angle_threshold_deg, off / opts.offset_threshold_m)
+
+
 def _residual_scores(R, t, planes, v, opts):
-    """MSAC cost (N, K) and inlier masks (N, K, M) of flat candidates R (N, K, 3, 3), t (N, K, 3);
+    """MSAC cost (N, K) of flat candidates R (N, K, 3, 3), t (N, K, 3), in blocks of candidates;
     ``planes`` holds the correspondences in kernel layout (n1, d1, n2, d2), v is (N, M)."""
-    angle, off = kern.residuals(kern.mat_in(R), kern.vec_in(t), *planes)  # (K, M, N)
-    e = np.maximum(angle / opts.angle_threshold_deg, off / opts.offset_threshold_m)
+    N, K = R.shape[:2]
+    M = v.shape[1]
     vk = kern.scal_in(v)
-    inl = (e <= 1.0) & vk
-    cost = kern.ordered_sum(np.where(vk, np.minimum(e * e, 1.0), 0.0), axis=1)
-    return cost.T, inl.transpose(2, 0, 1)
+    kR, kt = kern.mat_in(R), kern.vec_in(t)
+    cost = np.empty((K, N))
+    rows = max(1, RESIDUAL_BLOCK // max(1, M * N))
+    for a in range(0, K, rows):
+        e = _errors(kR[:, :, a:a + rows], kt[:, a:a + rows], planes, opts)
+        cost[a:a + rows] = kern.ordered_sum(np.where(vk, np.minimum(e * e, 1.0), 0.0), axis=1)
+    return cost.T
+
+
+def _inliers(R, t, planes, v, opts):
+    """Inlier masks (N, M) of one candidate per problem, R (N, 3, 3), t (N, 3)."""
+    e = _errors(kern.mat_in(R[:, None]), kern.vec_in(t[:, None]), planes, opts)[0]  # (M, N)
+    return ((e <= 1.0) & kern.scal_in(v)).T
 
 
 @lru_cache(maxsize=256)
@@ -111,6 +131,18 @@ def _problem_key(n1, d1, n2, d2, R0, t0) -> list[int]:
         h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
         h.update(b"|")
     return [int(w) for w in np.frombuffer(h.digest(), dtype="<u4")]
+
+
+def _random_sets(rng: np.random.Generator, m: int, count: int, s: int) -> np.ndarray:
+    """``count`` uniformly random sets (count, s) of s distinct positions in 0..m-1, in O(count s) memory:
+    draw j picks uniformly among the m - j positions not yet taken (mapped past the taken ones)."""
+    out = np.empty((count, s), np.int64)
+    for j in range(s):
+        x = rng.integers(0, m - j, size=count)
+        for c in np.sort(out[:, :j], axis=1).T:  # taken positions in increasing order
+            x += x >= c
+        out[:, j] = x
+    return out
 
 
 def _samples(R0, t0, n1, d1, n2, d2, v, opts: RansacOptions):
@@ -132,8 +164,7 @@ def _samples(R0, t0, n1, d1, n2, d2, v, opts: RansacOptions):
             per_problem.append(pos[_all_sets(m, s)])
         else:
             rng = np.random.default_rng([opts.seed, *_problem_key(n1[b, pos], d1[b, pos], n2[b, pos], d2[b, pos], R0[b], t0[b])])
-            keys = rng.random((opts.max_samples, m))
-            per_problem.append(pos[np.argsort(keys, axis=-1, kind="stable")[:, :s]])
+            per_problem.append(pos[_random_sets(rng, m, opts.max_samples, s)])
     S = max(len(x) for x in per_problem) if per_problem else 0
     idx = np.zeros((N, S, s), np.int64)
     ok = np.zeros((N, S), bool)
@@ -165,20 +196,22 @@ def _ransac_chunk(R0, t0, n1, d1, n2, d2, v, opts):
         cand_t = np.concatenate([cand_t, st], axis=1)
         cand_ok = np.concatenate([cand_ok, ok], axis=1)
     planes = (kern.vec_in(n1), kern.scal_in(d1), kern.vec_in(n2), kern.scal_in(d2))
-    cost, inl = _residual_scores(cand_R, cand_t, planes, v, opts)
+    cost = _residual_scores(cand_R, cand_t, planes, v, opts)
     best = np.argmin(np.where(cand_ok, cost, np.inf), axis=1)  # exact ties: the lowest candidate index
     rows = np.arange(N)
-    R, t, best_cost, best_inl = cand_R[rows, best], cand_t[rows, best], cost[rows, best], inl[rows, best]
+    R, t, best_cost = cand_R[rows, best], cand_t[rows, best], cost[rows, best]
+    best_inl = _inliers(R, t, planes, v, opts)
     for _ in range(opts.refit_iterations):
         fR, ft, _ = _closed_form(n1, d1, n2, d2, best_inl.astype(np.float64), R0, t0, opts.rank_tol)
-        f_cost, f_inl = _residual_scores(fR[:, None], ft[:, None], planes, v, opts)
+        f_cost = _residual_scores(fR[:, None], ft[:, None], planes, v, opts)
+        f_inl = _inliers(fR, ft, planes, v, opts)
         better = f_cost[:, 0] < best_cost
         if not np.any(better):
             break
         R = np.where(better[:, None, None], fR, R)
         t = np.where(better[:, None], ft, t)
         best_cost = np.where(better, f_cost[:, 0], best_cost)
-        best_inl = np.where(better[:, None], f_inl[:, 0], best_inl)
+        best_inl = np.where(better[:, None], f_inl, best_inl)
     return R, t, best_inl, best_cost, ok.sum(axis=1), best == 0
 
 

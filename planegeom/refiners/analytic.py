@@ -204,7 +204,7 @@ class OnePlaneRefiner(Refiner):
             R0 = nearest_rotation_about_axis(R0, o.upright_axis)
             extra["generator"] = upright_hypotheses(o.upright_axis)
         res = oneplane_ransac(R0, t0, n1, d1, n2, d2, valid, **extra, options=OnePlaneOptions(
-            fusion=self.fusion, scorer=SoftInlierScorer(o.rot_scale, o.trans_scale, o.temperature)))
+            fusion=self.fusion, scorer=SoftInlierScorer(o.rot_scale, o.trans_scale, o.temperature), keep_costs=False))
         out = []
         for b, p in enumerate(problems):
             k = 1 + p.num_matches

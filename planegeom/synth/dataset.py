@@ -24,9 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..files import atomic_write
 from ..planes import PlaneSet
 from ..pose import Pose
 from ..problem import PairProblem
+from ..templates import TEMPLATE_SETS
 
 __all__ = ["GroundTruth", "PairItem", "Dataset", "save_dataset", "load_dataset", "FORMAT"]
 
@@ -77,7 +79,8 @@ def _json_bytes(obj) -> np.ndarray:
 
 
 def save_dataset(path, items: Sequence[PairItem], meta: dict) -> None:
-    """Write ``items`` and the JSON-serialisable ``meta`` (preset, seed, versions) to ``path`` (npz)."""
+    """Write ``items`` and the JSON-serialisable ``meta`` (preset, seed, versions) to ``path`` (npz; the path
+    is used as given, no suffix is appended), atomically (``planegeom.files.atomic_write``)."""
     items = list(items)
     if not items:
         raise ValueError("items: expected at least one pair")
@@ -142,7 +145,132 @@ def save_dataset(path, items: Sequence[PairItem], meta: dict) -> None:
                 blobs.append(buf.ravel())
         arrays["image_offsets"] = np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64)
         arrays["images"] = np.concatenate(blobs)
-    np.savez_compressed(path, **arrays)
+    with atomic_write(path, "wb", name="path") as f:
+        np.savez_compressed(f, **arrays)
+
+
+def _json_field(arrays, key: str, where: str):
+    a = arrays[key]
+    if a.dtype != np.uint8 or a.ndim != 1:
+        raise ValueError(f"{where}: field {key!r}: expected JSON text stored as uint8 (L,), got {a.dtype} {a.shape}")
+    try:
+        return json.loads(bytes(a).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{where}: field {key!r}: not JSON text ({exc})") from None
+
+
+#: array -> (dtype kind: "f" float, "i" integer, "u" uint8; trailing shape; what its length counts)
+#: where the length is "pairs" (N), "pairs+1", the name of a count array whose sum it is, or None (free).
+_SCHEMA = {
+    **{f"{k}_R": ("f", (3, 3), "pairs") for k in ("pose", "initial", "world_from_cam1", "world_from_cam2")},
+    **{f"{k}_t": ("f", (3,), "pairs") for k in ("pose", "initial", "world_from_cam1", "world_from_cam2")},
+    "K": ("f", (3, 3), "pairs"), "mask_shape": ("i", (), None), "overlap": ("f", (), "pairs"), "rank": ("i", (), "pairs"),
+    **{f"{k}_count": ("i", (), "pairs") for k in _PLANE_LISTS + ("matches", "gt_matches_det", "gt_matches")},
+    **{f"{k}_normals": ("f", (3,), f"{k}_count") for k in _PLANE_LISTS},
+    **{f"{k}_offsets": ("f", (), f"{k}_count") for k in _PLANE_LISTS},
+    **{f"{k}_masks": ("u", None, f"{k}_count") for k in _PLANE_LISTS},
+    "det1_embeddings": ("f", None, "det1_count"), "det2_embeddings": ("f", None, "det2_count"),
+    "matches": ("i", (2,), "matches_count"), "gt_matches_det": ("i", (2,), "gt_matches_det_count"),
+    "gt_matches": ("i", (2,), "gt_matches_count"), "match_scores": ("f", (), "matches_count"),
+    "source1": ("i", (), "det1_count"), "source2": ("i", (), "det2_count"),
+}
+_OPTIONAL = {"template_probs": ("f", (2, 32), "pairs"), "image_offsets": ("i", (), "pairs+1"), "images": ("u", (), None)}
+
+
+def check_arrays(arrays: dict, path: str) -> tuple[dict, list]:
+    """Check the arrays of a pair file against the format (see ``load_dataset``); returns (meta, template
+    sets). ValueError naming the file, the field and, where one is at fault, the pair."""
+    where = f"path: {path!r}"
+    for key in ("meta", "template_set") + tuple(_SCHEMA):
+        if key not in arrays:
+            raise ValueError(f"{where}: field {key!r} is missing (not a complete planegeom pair file)")
+    meta = _json_field(arrays, "meta", where)
+    if not isinstance(meta, dict):
+        raise ValueError(f"{where}: field 'meta': expected a JSON object, got a {type(meta).__name__}")
+    kinds = {"f": "a float", "i": "an integer", "u": "a uint8"}
+    schema = {**_SCHEMA, **{k: v for k, v in _OPTIONAL.items() if k in arrays}}
+    for key, (kind, trailing, _) in schema.items():
+        a = arrays[key]
+        ok_kind = a.dtype == np.uint8 if kind == "u" else (a.dtype.kind == kind if kind == "f" else a.dtype.kind in "iu")
+        if not ok_kind:
+            raise ValueError(f"{where}: field {key!r}: expected {kinds[kind]} array, got {a.dtype}")
+        if trailing is not None and (a.ndim != 1 + len(trailing) or a.shape[1:] != trailing) and key != "mask_shape":
+            want = "(n" + "".join(f", {d}" for d in trailing) + ")"
+            raise ValueError(f"{where}: field {key!r}: expected shape {want}, got {a.shape}")
+        if kind == "f" and not np.all(np.isfinite(a)) and key != "match_scores":
+            raise ValueError(f"{where}: field {key!r}: contains NaN or infinite values")
+    N = len(arrays["overlap"])
+    for key, (_, _, length) in schema.items():
+        if length == "pairs" and len(arrays[key]) != N:
+            raise ValueError(f"{where}: field {key!r} has {len(arrays[key])} entries, but 'overlap' has {N} pairs")
+    template_set = _json_field(arrays, "template_set", where)
+    if not isinstance(template_set, list) or any(t not in TEMPLATE_SETS for t in template_set):
+        raise ValueError(f"{where}: field 'template_set': expected a JSON list of names from {list(TEMPLATE_SETS)}")
+    if len(template_set) != N:
+        raise ValueError(f"{where}: field 'template_set' has {len(template_set)} entries, but 'overlap' has {N} pairs")
+    for key, (_, _, length) in schema.items():
+        if length is None or not length.endswith("_count"):
+            continue
+        counts = arrays[length]
+        if np.any(counts < 0):
+            i = int(np.argmax(counts < 0))
+            raise ValueError(f"{where}: pair {i}: field {length!r} is negative ({int(counts[i])})")
+        if len(arrays[key]) != int(counts.sum()):
+            raise ValueError(f"{where}: field {key!r} has {len(arrays[key])} rows, but {length!r} adds up to {int(counts.sum())}")
+    shape = arrays["mask_shape"]
+    if shape.shape != (2,) or np.any(shape < 1):
+        raise ValueError(f"{where}: field 'mask_shape': expected two positive integers (H, W), got {shape.tolist()}")
+    packed = (int(shape[0]) * int(shape[1]) + 7) // 8
+    for key in _PLANE_LISTS:
+        masks = arrays[key + "_masks"]
+        if masks.ndim != 2 or masks.shape[1] != packed:
+            raise ValueError(f"{where}: field {key + '_masks'!r}: expected packed masks ({key}_count, {packed}) for "
+                             f"mask_shape {tuple(int(x) for x in shape)}, got {masks.shape}")
+    for key in ("det1_embeddings", "det2_embeddings"):
+        if arrays[key].ndim != 2 or arrays[key].shape[1] != arrays["det1_embeddings"].shape[-1]:
+            raise ValueError(f"{where}: field {key!r}: expected (n, E) with the E of 'det1_embeddings', got {arrays[key].shape}")
+
+    def pair_of(count_key):
+        return np.repeat(np.arange(N), arrays[count_key])
+
+    for key in ("pose_R", "initial_R", "world_from_cam1_R", "world_from_cam2_R"):
+        R = arrays[key]
+        err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1)) if len(R) else np.zeros(0)
+        bad = (err > 1e-6) | (np.linalg.det(R) <= 0) if len(R) else np.zeros(0, bool)
+        if np.any(bad):
+            raise ValueError(f"{where}: pair {int(np.argmax(bad))}: field {key!r}: not a rotation")
+    for key in _PLANE_LISTS:
+        norms = np.linalg.norm(arrays[key + "_normals"], axis=-1)
+        bad = (np.abs(norms - 1.0) > 1e-6) | (arrays[key + "_offsets"] <= 0)
+        if np.any(bad):
+            i = int(pair_of(key + "_count")[np.argmax(bad)])
+            raise ValueError(f"{where}: pair {i}: fields {key + '_normals'!r} / {key + '_offsets'!r}: expected unit normals "
+                             "and positive offsets")
+
+    for key, count_key, cols in (("matches", "matches_count", ("det1_count", "det2_count")),
+                                 ("gt_matches_det", "gt_matches_det_count", ("det1_count", "det2_count")),
+                                 ("gt_matches", "gt_matches_count", ("gt1_count", "gt2_count"))):
+        pair = pair_of(count_key)
+        for col, n_key in enumerate(cols):
+            bad = (arrays[key][:, col] < 0) | (arrays[key][:, col] >= arrays[n_key][pair])
+            if np.any(bad):
+                i = int(pair[np.argmax(bad)])
+                raise ValueError(f"{where}: pair {i}: field {key!r}: column {col} indexes planes outside 0..{int(arrays[n_key][i]) - 1} "
+                                 f"({n_key})")
+    for key, det, gt in (("source1", "det1_count", "gt1_count"), ("source2", "det2_count", "gt2_count")):
+        pair = pair_of(det)
+        bad = (arrays[key] < -1) | (arrays[key] >= arrays[gt][pair])
+        if np.any(bad):
+            i = int(pair[np.argmax(bad)])
+            raise ValueError(f"{where}: pair {i}: field {key!r}: expected -1 or an index below {int(arrays[gt][i])} ({gt})")
+    if ("images" in arrays) != ("image_offsets" in arrays):
+        raise ValueError(f"{where}: fields 'images' and 'image_offsets' come together; one is missing")
+    if "images" in arrays:
+        off = arrays["image_offsets"]
+        if len(off) != 2 * N + 1 or off[0] != 0 or off[-1] != len(arrays["images"]) or np.any(np.diff(off) < 0):
+            raise ValueError(f"{where}: field 'image_offsets': expected {2 * N + 1} non-decreasing offsets from 0 to "
+                             f"{len(arrays['images'])} (the length of 'images')")
+    return meta, template_set
 
 
 class Dataset(Sequence):
@@ -151,8 +279,7 @@ class Dataset(Sequence):
     def __init__(self, arrays: dict[str, np.ndarray], path: str):
         self._a = arrays
         self.path = path
-        self.meta = json.loads(bytes(arrays["meta"]).decode("utf-8"))
-        self._template_set = json.loads(bytes(arrays["template_set"]).decode("utf-8"))
+        self.meta, self._template_set = check_arrays(arrays, path)
         self._starts = {}
         for key in _PLANE_LISTS + ("matches", "gt_matches_det", "gt_matches"):
             self._starts[key] = np.concatenate([[0], np.cumsum(arrays[key + "_count"])])
@@ -208,6 +335,12 @@ class Dataset(Sequence):
         if not -len(self) <= int(i) < len(self):
             raise IndexError(f"pair {i} out of range for {len(self)} pairs")
         i = int(i) % len(self)
+        try:
+            return self._item(i)
+        except ValueError as exc:
+            raise ValueError(f"path: {self.path!r}: pair {i}: {exc}") from None
+
+    def _item(self, i: int) -> PairItem:
         a = self._a
         ms = self._span("matches", i)
         scores = a["match_scores"][ms]
@@ -236,7 +369,12 @@ class Dataset(Sequence):
 
 
 def load_dataset(path) -> Dataset:
-    """Open a pair set written by ``save_dataset`` / ``planegeom generate``."""
+    """Open a pair set written by ``save_dataset`` / ``planegeom generate``.
+
+    The file's schema is checked on load (``check_arrays``): every required array present with its
+    dtype and shape, the per-pair arrays of one length N, the counts adding up to the concatenated
+    lists, indices in range, ``mask_shape`` consistent with the packed masks, ``meta`` a JSON object.
+    Errors are ValueErrors naming the file, the field and, where one is at fault, the pair."""
     path = os.fspath(path)
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -245,7 +383,7 @@ def load_dataset(path) -> Dataset:
         raise ValueError(f"path: no such file {path!r}") from None
     except Exception as e:  # zip / npy decoding errors come in several types
         raise ValueError(f"path: {path!r} is not a readable planegeom pair file ({type(e).__name__}: {e})") from None
-    fmt = bytes(arrays.get("format", b"")).decode("utf-8", "replace")
+    fmt = bytes(arrays["format"]).decode("utf-8", "replace") if "format" in arrays else ""
     if fmt != json.dumps(FORMAT):
         raise ValueError(f"path: {path!r} has format {fmt or 'none'}, expected {FORMAT!r}")
     return Dataset(arrays, path)

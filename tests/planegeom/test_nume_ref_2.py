@@ -6,6 +6,7 @@ from hypothesis import given
 from scipy.spatial.transform import Rotation
 
 import planegeom as pg
+import planegeom.synth
 from planegeom.nume_ref_2 import NumeRef2Options, grouped_huber, nume_ref_2, residuals_and_jacobian
 from tests.strategies import exact_correspondences, rng_of, rotations, seeds
 
@@ -170,3 +171,17 @@ def test_grouped_huber_is_the_huber_of_group_norms_with_exact_derivative(seed):
         e[i] = h
         if abs(zg[i // 3] - 1) > 1e-3:  # away from the kink
             np.testing.assert_allclose(out[1, i], (total(z + e) - total(np.maximum(z - e, 0))) / (z[i] + h - max(z[i] - h, 0)), rtol=1e-5)
+
+
+def test_memory_is_linear_in_the_number_of_matches():
+    # A full SVD of the (M, 3) warped normals built an M x M matrix (200 MB at M = 5000).
+    import tracemalloc
+
+    P = pg.synth.random_pairs(1, pg.synth.RandomPairsConfig(num_planes=5000, normal_noise_deg=1.0), seed=0)
+    tracemalloc.start()
+    try:
+        pg.nume_ref_2(P.R0[0], P.t0[0], P.n1[0], P.d1[0], P.n2[0], P.d2[0])
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 40e6, f"{peak / 1e6:.0f} MB for 5000 matches"

@@ -359,3 +359,36 @@ def _bad_inputs():
 def test_bad_input_raises_value_error_naming_argument(name, kwargs):
     with pytest.raises(ValueError, match=name):
         pg.oneplane_ransac(**kwargs)
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_scoring_in_blocks_gives_the_same_bytes(fusion, monkeypatch):
+    import importlib
+
+    op = importlib.import_module("planegeom.oneplane_ransac")  # the module, not the function of that name
+    rng = rng_of(11)
+    B, M = 4, 9
+    P = pg.synth.random_pairs(B, pg.synth.RandomPairsConfig(num_planes=M, outlier_ratio=0.4, normal_noise_deg=2.0), seed=4)
+    valid = rng.random((B, M)) < 0.8
+    args = (P.R0, P.t0, P.n1, P.d1, P.n2, P.d2, valid)
+    full = pg.oneplane_ransac(*args, options=pg.OnePlaneOptions(fusion=fusion))
+    monkeypatch.setattr(op, "COST_BLOCK", 2 * M * B)  # two hypotheses per block
+    blocked = pg.oneplane_ransac(*args, options=pg.OnePlaneOptions(fusion=fusion, keep_costs=False))
+    assert blocked.cost_r is None and blocked.cost_t is None
+    for f in ("R", "t", "score_r", "score_t", "total_r", "total_t", "hyp_R", "hyp_t"):
+        assert getattr(full, f).tobytes() == getattr(blocked, f).tobytes(), f
+
+
+def test_the_refiners_memory_is_linear_in_the_number_of_matches():
+    # The (M + 1) x M cost matrices took 361 MB at M = 3000.
+    import tracemalloc
+
+    p = pg.synth.random_pairs(1, pg.synth.RandomPairsConfig(num_planes=3000, outlier_ratio=0.5), seed=0).problems()[0]
+    refiner = pg.refiners.get("oneplane-soft")
+    tracemalloc.start()
+    try:
+        refiner.refine(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 60e6, f"{peak / 1e6:.0f} MB for 3000 matches"
