@@ -86,14 +86,25 @@ def _rgbd(args) -> int:
 
 
 def _generate(args) -> int:
-    from .generate import run_generate
+    from planegeom.files import check_output_path
+    from planegeom.synth import get_preset
+
+    from .generate import check_generate_memory, check_plot_extra, run_generate
 
     n = 100 if args.subset else args.n
     if not args.out and not args.report and not args.plot:
         raise ValueError("out: give --out FILE, --report or --plot (otherwise nothing is kept)")
+    get_preset(args.preset)
+    # Every output path is checked before the run, not found unwritable after it.
+    if args.out:
+        check_output_path(args.out, "out", suffix=".npz")
     plot = args.plot
     if args.report and not plot:
-        plot = (args.out[:-4] if args.out and args.out.endswith(".npz") else args.out or f"{args.preset}-seed{args.seed}") + "-report.png"
+        plot = (args.out[:-4] if args.out else f"{args.preset}-seed{args.seed}") + "-report.png"
+    if plot:
+        check_output_path(plot, "plot", suffix=".png")
+        check_plot_extra()
+    check_generate_memory(args.preset, n, args.seed)
     print(run_generate(args.preset, n, args.seed, args.out, report=args.report, plot=plot,
                        workers=args.workers, progress=not args.quiet))
     return 0
@@ -196,7 +207,11 @@ def _results(args) -> int:
 
 
 def _tune(args) -> int:
-    from .tune import format_tune, run_tune
+    from .tune import GRIDS, format_tune, run_tune
+
+    unknown = [m for m in args.methods or () if m not in GRIDS]
+    if unknown:
+        raise ValueError(f"methods: no tuning grid for {', '.join(map(repr, unknown))}; tunable: {', '.join(GRIDS)}")
 
     result, init = run_tune(args.preset, args.pairs, args.seed, args.methods)
     print(format_tune(result, init, args.preset, args.pairs, args.seed))
@@ -402,6 +417,8 @@ def _require_render(args) -> None:
 
 
 def main(argv=None) -> int:
+    """Run the command; a user error (ValueError: a bad argument, file or path) is one line on stderr and
+    exit status 2, Ctrl-C one line and status 130; anything else is a bug and keeps its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -415,6 +432,9 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"planegeom: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        print(f"planegeom: {str(exc) or 'interrupted'}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -2,15 +2,75 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
+from planegeom.files import atomic_write
 from planegeom.synth import format_report, set_statistics, targets_for
 from planegeom.synth import save_dataset
 from planegeom.synth import generate, get_preset, preset_meta
 
-__all__ = ["run_generate", "plot_distributions"]
+__all__ = ["run_generate", "plot_distributions", "check_generate_memory", "check_plot_extra", "pair_bytes"]
+
+
+def _array_bytes(obj, seen: set) -> int:
+    """Bytes of the numpy arrays held by ``obj`` (dataclasses, tuples and lists followed; each array once)."""
+    if id(obj) in seen:
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if hasattr(obj, "__dataclass_fields__"):
+        return sum(_array_bytes(getattr(obj, f), seen) for f in obj.__dataclass_fields__)
+    if isinstance(obj, (tuple, list)):
+        return sum(_array_bytes(x, seen) for x in obj)
+    return 0
+
+
+def pair_bytes(preset: str, seed: int) -> int:
+    """Memory of one generated pair of (preset, seed): its first pair's arrays (masks, images, planes)."""
+    return _array_bytes(generate(preset, 1, seed)[0], set())
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (MemAvailable), or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_generate_memory(preset: str, n: int, seed: int, available: int | None = None) -> None:
+    """Refuse, before the run, a set that cannot fit in memory: the pairs are kept until the set is written,
+    and writing it builds its arrays once more, so the run needs about 2 n times a pair's memory
+    (``pair_bytes``). ValueError naming ``n`` with the estimate and the largest n that fits."""
+    available = _available_memory() if available is None else available
+    if available is None:
+        return
+    per_pair = max(pair_bytes(preset, seed), 1)
+    need = 2 * n * per_pair
+    if need > available:
+        raise ValueError(f"n: {n} pairs of {preset} need about {need / 1e9:.3g} GB of memory ({per_pair / 1e3:.0f} KB per "
+                         f"pair, kept until the set is written, twice), more than the {available / 1e9:.3g} GB available; "
+                         f"generate at most {available // (2 * per_pair)} pairs per file (--n), with other --seed values "
+                         f"for more")
+
+
+def check_plot_extra() -> None:
+    """ValueError when matplotlib (the ``plot`` extra) is missing, before any work."""
+    import importlib.util
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise ValueError("plot: saving the distributions needs matplotlib (pip install 'planegeom[plot]')")
 
 
 def run_generate(preset: str, n: int, seed: int, out: str | None, *, report: bool, plot: str | None,
@@ -65,5 +125,6 @@ def plot_distributions(items, path: str, *, title: str = "") -> None:
     axes.flat[-1].axis("off")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    with atomic_write(path, "wb", name="plot") as f:
+        fig.savefig(f, format="png", dpi=80)
     plt.close(fig)

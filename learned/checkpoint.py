@@ -20,6 +20,8 @@ from pathlib import Path
 
 import torch
 
+from planegeom.files import atomic_write
+
 from .model import NopeSAC
 
 __all__ = [
@@ -28,6 +30,7 @@ __all__ = [
     "CAMERA_HEAD_PREFIX",
     "MATCHING_HEAD_PREFIX",
     "FORMAT",
+    "TRAIN_FORMAT",
     "SHIPPED_WEIGHTS",
     "OfficialLoad",
     "load_official_state_dict",
@@ -68,6 +71,8 @@ OTHER_PARTS = ("backbone.", "sem_seg_head.")
 OTHER_KEYS = ("pixel_mean", "pixel_std")
 
 FORMAT = "planegeom-nopesac-1"
+#: the marker of the training checkpoints ``last.pt`` / ``best.pt`` (``learned.train``)
+TRAIN_FORMAT = "planegeom-nopesac-train-1"
 #: the trained weights shipped with the package, per dataset family (``PairProblem.template_set``);
 #: how each was made is in ``learned/weights/README.md``
 SHIPPED_WEIGHTS = {family: Path(__file__).resolve().parent / "weights" / f"nopesac-{family}.pt"
@@ -193,14 +198,20 @@ def read_weights(path) -> object:
 
 
 def load_weights(path) -> NopeSAC:
-    """A ``NopeSAC`` (float32, eval mode) from a weights file: our ``save_weights`` format or an official checkpoint.
+    """A ``NopeSAC`` (float32, eval mode) from a weights file: our ``save_weights`` format, a training
+    checkpoint (``last.pt`` / ``best.pt`` of ``planegeom train``) or an official checkpoint.
 
-    ValueError naming the path when the file is unreadable, foreign (neither format) or incomplete
+    ValueError naming the path when the file is unreadable, foreign (none of these) or incomplete
     (with the missing and unexpected keys).
     """
     obj = read_weights(path)
     what = str(path)
     model = _uninitialised()
+    if isinstance(obj, Mapping) and obj.get("planegeom_train_format") is not None:
+        if obj["planegeom_train_format"] != TRAIN_FORMAT or not isinstance(obj.get("model"), Mapping):
+            raise ValueError(f"{what}: unsupported training checkpoint format {obj['planegeom_train_format']!r} "
+                             f"(expected {TRAIN_FORMAT!r})")
+        obj = {"planegeom_format": FORMAT, "state_dict": obj["model"], "config": obj.get("config")}
     if isinstance(obj, Mapping) and "planegeom_format" in obj:
         if obj["planegeom_format"] != FORMAT or not isinstance(obj.get("state_dict"), Mapping):
             raise ValueError(f"{what}: unsupported planegeom weights format {obj['planegeom_format']!r} (expected {FORMAT!r})")
@@ -237,4 +248,5 @@ def save_weights(model: NopeSAC, path, config: dict | None = None) -> None:
     if not isinstance(model, NopeSAC):
         raise ValueError(f"model: expected a NopeSAC, got {type(model).__name__}")
     sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-    torch.save({"planegeom_format": FORMAT, "state_dict": sd, "config": config}, Path(path))
+    with atomic_write(path, "wb", name="path") as f:
+        torch.save({"planegeom_format": FORMAT, "state_dict": sd, "config": config}, f)

@@ -14,14 +14,22 @@ Frames: ``PairProblem`` is OpenCV (``cam2_from_cam1``, unit normals and offsets)
 the official Habitat axes with n*d planes. Both directions go through ``planegeom.adapters``, once
 per batch.
 
-Weights are required: ``Options.weights`` (a ``learned.save_weights`` file or an official
-checkpoint, used for every problem), else the shipped file of each problem's family
-(``learned.checkpoint.SHIPPED_WEIGHTS[problem.template_set]``, loaded on first use); a problem whose
-family has no weights is refused with a ValueError (the refiner never runs on random weights).
+Weights are required: ``Options.weights`` (a ``learned.save_weights`` file, a training checkpoint or
+an official checkpoint, used for every problem), else the shipped file of each problem's family
+(``learned.checkpoint.SHIPPED_WEIGHTS[problem.template_set]``, loaded on first use). The refiner never
+runs on random weights: a problem whose family has none keeps its initial pose with the status
+"no-weights", and the rest of the batch is refined as usual.
+
+A learned head can leave its training distribution (other scenes, noise-free planes) and return a
+pose worse than the one it started from. Where the refined pose explains the matched planes worse than
+the initial pose by both totals of ``planegeom.plane_costs`` (rotation and translation costs summed over
+the matches; worse in one and better in the other is not called worse), the pose is kept as computed and
+the status says "worse-than-initial".
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,15 +38,16 @@ import numpy as np
 import torch
 
 from planegeom.adapters import planes_to_nd, pose_from_official, pose_to_official
+from planegeom.costs import plane_costs
 from planegeom.pose import Pose
-from planegeom.problem import RefineResult
+from planegeom.problem import RefineResult, pad_problems
 from planegeom.refiners import Refiner, register
 
 from .checkpoint import SHIPPED_WEIGHTS, load_weights
 from .geometry import post_filter
 from .pose_head import NUM_QUERIES
 
-__all__ = ["NopeSACOptions", "NopeSACRefiner", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
+__all__ = ["NopeSACOptions", "NopeSACRefiner", "worse_than_initial", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
            "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner", "NopeSACPiRefiner", "PI_WEIGHTS"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -81,12 +90,23 @@ def _numpy(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().to(torch.float64).numpy()
 
 
-def _shipped(family: str, shipped: dict) -> str:
+def _shipped(family: str, shipped: dict) -> str | None:
+    """The shipped weights of ``family``, or None when there are none."""
     path = shipped.get(family)
-    if path is None or not path.is_file():
-        raise ValueError(f"weights: no trained NOPE-SAC weights are shipped for {family!r} problems (expected at {path}); "
-                         "pass weights=<path> to a learned.save_weights file or an official checkpoint")
-    return str(path)
+    return str(path) if path is not None and path.is_file() else None
+
+
+def worse_than_initial(problems, results) -> np.ndarray:
+    """(B,) bool: the result's pose explains the problem's matched planes worse than its initial pose,
+    both the rotation and the translation costs (``plane_costs``, summed over the matches) being higher.
+    False for problems without matches."""
+    R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
+    R = np.stack([R0, np.stack([r.pose.R for r in results])], axis=1)
+    t = np.stack([t0, np.stack([r.pose.t for r in results])], axis=1)
+    cost_r, cost_t = plane_costs(R, t, n1, d1, n2, d2, valid)
+    total_r, total_t = (np.add.accumulate(c, axis=-1)[..., -1] if c.shape[-1] else np.zeros(c.shape[:-1])
+                        for c in (cost_r, cost_t))  # in index order: independent of the batch's padding
+    return (total_r[:, 1] > total_r[:, 0]) & (total_t[:, 1] > total_t[:, 0]) & valid.any(axis=1)
 
 
 class NopeSACRefiner(Refiner):
@@ -132,9 +152,11 @@ class NopeSACRefiner(Refiner):
         return head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
 
     def _head_for(self, family: str):
+        """The head for ``family``'s problems, or None when no weights are given and none are shipped for it."""
         key = None if self.options.weights is not None else family
         if key not in self._heads:
-            self._heads[key] = self._load(_shipped(family, self.shipped_weights()))
+            path = _shipped(family, self.shipped_weights())
+            self._heads[key] = None if path is None else self._load(path)
         return self._heads[key]
 
     def _solve(self, problems):
@@ -149,6 +171,10 @@ class NopeSACRefiner(Refiner):
             groups.setdefault((p.template_set, p.num_matches), []).append(i)
         for (family, _), index in sorted(groups.items()):
             head = self._head_for(family)
+            if head is None:
+                for i in index:
+                    out[i] = RefineResult(problems[i].initial, status="no-weights")
+                continue
             for start in range(0, len(index), size):
                 chunk = index[start:start + size]
                 filled = chunk + [chunk[0]] * (size - len(chunk))
@@ -189,10 +215,11 @@ class NopeSACRefiner(Refiner):
         results = []
         for b, m in enumerate(counts):
             hyps = pose_from_official(hyp_t[b, :m + 1], hyp_q[b, :m + 1], normalize=True)
-            results.append(RefineResult(
-                final[b], hyps, (s_rot[b, :m + 1].copy(), s_trans[b, :m + 1].copy()),
-                inliers=keep[b, :m].copy(), status="no-matches" if m == 0 else "ok"))
-        return results
+            results.append(RefineResult(final[b], hyps, (s_rot[b, :m + 1].copy(), s_trans[b, :m + 1].copy()),
+                                        inliers=keep[b, :m].copy()))
+        worse = worse_than_initial(problems, results)
+        return [dataclasses.replace(r, status="no-matches" if m == 0 else ("worse-than-initial" if w else "ok"))
+                for r, m, w in zip(results, counts, worse)]
 
 
 def _make(fusion: str, suffix: str, cls_name: str):

@@ -34,6 +34,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,10 +44,11 @@ import numpy as np
 import torch
 
 from planegeom.adapters import planes_to_nd, pose_from_official, pose_to_official
+from planegeom.files import atomic_write, check_output_path, write_text
 from planegeom.metrics import rotation_error_deg, translation_error_m
 
 from . import losses
-from .checkpoint import read_weights, save_weights
+from .checkpoint import TRAIN_FORMAT, read_weights, save_weights
 from .configs import FAMILY_WEIGHTS, TrainConfig, family_of
 from .model import NopeSAC
 from .pose_head import FUSIONS, NUM_QUERIES, AimOutput
@@ -53,6 +56,7 @@ from .pose_head import FUSIONS, NUM_QUERIES, AimOutput
 __all__ = [
     "TRAIN_FORMAT",
     "Checkpoint",
+    "TrainingInterrupted",
     "PreparedPair",
     "TrainResult",
     "evaluate",
@@ -63,7 +67,6 @@ __all__ = [
     "training_terms",
 ]
 
-TRAIN_FORMAT = "planegeom-nopesac-train-1"
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,11 +274,16 @@ class Checkpoint:
 
 
 def _save_checkpoint(path: Path, model, config, family, iteration, optimizer, metrics, best) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({"planegeom_train_format": TRAIN_FORMAT, "config": config.to_dict(), "family": family,
-                "iteration": int(iteration), "model": {k: v.detach().clone() for k, v in model.state_dict().items()},
-                "optimizer": optimizer.state_dict(), "metrics": json.dumps(metrics), "best_objective": float(best)}, tmp)
-    tmp.replace(path)
+    with atomic_write(path, "wb", name="out_dir") as f:
+        torch.save({"planegeom_train_format": TRAIN_FORMAT, "config": config.to_dict(), "family": family,
+                    "iteration": int(iteration), "model": {k: v.detach().clone() for k, v in model.state_dict().items()},
+                    "optimizer": optimizer.state_dict(), "metrics": json.dumps(metrics), "best_objective": float(best)}, f)
+
+
+def _write_metrics(path: Path, metrics: list) -> None:
+    """``metrics.jsonl``, one JSON line per row, rewritten whole (atomically): it always holds exactly the
+    rows of the run so far, and after a resume those of its checkpoint (no rows past it, none twice)."""
+    write_text(path, "".join(json.dumps(row) + "\n" for row in metrics), name="out_dir")
 
 
 def load_checkpoint(path) -> Checkpoint:
@@ -323,10 +331,9 @@ _FIELDS = [f.name for f in dataclasses.fields(PreparedPair)]
 
 
 def _save_prepared(path: Path, pairs: list[PreparedPair], meta: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({"format": _PREPARED_FORMAT, "meta": json.dumps(meta),
-                "fields": {f: [torch.from_numpy(np.array(getattr(p, f))) for p in pairs] for f in _FIELDS}}, tmp)
-    tmp.replace(path)
+    with atomic_write(path, "wb", name="out_dir") as f:
+        torch.save({"format": _PREPARED_FORMAT, "meta": json.dumps(meta),
+                    "fields": {f: [torch.from_numpy(np.array(getattr(p, f))) for p in pairs] for f in _FIELDS}}, f)
 
 
 def _load_prepared(path: Path, meta: dict) -> list[PreparedPair]:
@@ -362,6 +369,54 @@ def training_data(config: TrainConfig, family: str, out_dir: Path, *, workers: i
 
 
 # ---------------------------------------------------------------------------------------- the loop
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) during ``train``: the iteration under way was finished and saved to ``checkpoint``
+    (``last.pt``); ``iteration`` is the number of completed iterations. A KeyboardInterrupt, so code that
+    catches ``Exception`` does not swallow it; str() is the message for the user."""
+
+    def __init__(self, iteration: int, checkpoint: Path):
+        self.iteration, self.checkpoint = iteration, Path(checkpoint)
+        super().__init__(f"training interrupted after iteration {iteration}; checkpoint saved to {self.checkpoint} "
+                         f"(continue with --resume, or resume=True)")
+
+
+class _InterruptFlag:
+    """Turns the first SIGINT into a flag the loop reads between iterations (a second one interrupts at
+    once); installed only in the main thread, where Python delivers signals."""
+
+    def __init__(self):
+        self.raised = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.raised:
+            raise KeyboardInterrupt
+        self.raised = True
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
+
+
+def _output_dir(out_dir) -> Path:
+    """``out_dir`` as a Path, created if needed; ValueError naming it when it cannot hold the run's files."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out_dir: {str(out)!r} exists and is not a folder; give a folder for the run")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"out_dir: cannot create the folder {str(out)!r} ({exc.strerror or exc})") from None
+    check_output_path(out / "config.json", "out_dir")
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class TrainResult:
     """model: the trained NopeSAC (last iteration); iteration: completed iterations; metrics: the log;
@@ -383,6 +438,11 @@ def train(config: TrainConfig, preset: str, out_dir, *, data=None, resume: bool 
     stop after this many iterations in total (the schedule is unchanged, so a later resume continues
     it); threads: torch threads (None leaves torch's setting); workers: processes generating the data.
     Same config, data and seed give the same weights, with or without interruptions.
+
+    Ctrl-C (SIGINT) in the loop finishes the iteration under way, saves ``last.pt`` and raises
+    ``TrainingInterrupted`` (a second Ctrl-C interrupts at once, keeping the previous checkpoint).
+    ``metrics.jsonl`` is rewritten whole at every log line, so after a resume it holds exactly the
+    checkpoint's rows and then the new ones.
     """
     if not isinstance(config, TrainConfig):
         raise ValueError(f"config: expected a TrainConfig, got {type(config).__name__}")
@@ -391,8 +451,7 @@ def train(config: TrainConfig, preset: str, out_dir, *, data=None, resume: bool 
         raise ValueError(f"max_iterations: expected a positive integer or None, got {max_iterations!r}")
     if threads is not None:
         torch.set_num_threads(threads)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _output_dir(out_dir)
     t_start = time.perf_counter()
     last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
 
@@ -408,7 +467,7 @@ def train(config: TrainConfig, preset: str, out_dir, *, data=None, resume: bool 
         torch.manual_seed(config.seed)
         model = config.build_model()
         start, metrics, best = 0, [], math.inf
-        (out_dir / "config.json").write_text(json.dumps({"family": family, **config.to_dict()}, indent=2))
+        write_text(out_dir / "config.json", json.dumps({"family": family, **config.to_dict()}, indent=2), name="out_dir")
     model.train()
 
     if data is None:
@@ -428,52 +487,58 @@ def train(config: TrainConfig, preset: str, out_dir, *, data=None, resume: bool 
 
     bar = tqdm(total=stop, initial=min(start, stop), desc=f"train {config.name}", unit="it", disable=not progress, smoothing=0.05)
     window: dict = {}
-    log = (out_dir / "metrics.jsonl").open("a")
+    metrics_path = out_dir / "metrics.jsonl"
+    _write_metrics(metrics_path, metrics)  # on resume: the checkpoint's rows, none past it
     it = start
+    interrupted = None
     try:
-        for it in range(start, stop):
-            stage, local = _stage_at(config, it)
-            if stage != stage_of_optimizer:
-                optimizer, stage_of_optimizer = _optimizer(model, config), stage
-            for group in optimizer.param_groups:
-                group["lr"] = _lr(config, stage, local)
-            rng = np.random.default_rng([config.seed, it])
-            idx = rng.choice(len(train_pairs), size=min(config.batch_size, len(train_pairs)), replace=False)
-            terms = training_terms(model, [train_pairs[i] for i in idx], config, family, rng, refine=config.stages[stage].refine)
-            loss = _optimised(terms)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"iteration {it}: the loss is not finite ({float(loss)}); terms: "
-                                         + ", ".join(f"{k} {float(v):.4g}" for k, v in terms.items()))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            for k, v in terms.items():
-                window.setdefault(k, []).append(float(v.detach()))
-            window.setdefault("loss", []).append(float(loss.detach()))
-            done = it + 1
-            bar.update(1)
-            bar.set_postfix(stage=config.stages[stage].name, loss=f"{float(loss.detach()):.3f}")
-            if done % config.log_every == 0 or done == stop:
-                row = {"iteration": done, "stage": config.stages[stage].name, "lr": _lr(config, stage, local),
-                       "seconds": round(time.perf_counter() - t_start, 1), **{k: float(np.mean(v)) for k, v in window.items()}}
-                window = {}
-                metrics.append(row)
-                log.write(json.dumps(row) + "\n")
-                log.flush()
-            if done % config.eval_every == 0 or done == config.iterations:
-                val = {"iteration": done, "validation": evaluate(model, val_pairs, config, family)}
-                metrics.append(val)
-                log.write(json.dumps(val) + "\n")
-                log.flush()
-                if val["validation"]["objective"] < best:
-                    best = val["validation"]["objective"]
-                    _save_checkpoint(best_path, model, config, family, done, optimizer, metrics, best)
-            if done % config.checkpoint_every == 0 or done == stop:
-                _save_checkpoint(last_path, model, config, family, done, optimizer, metrics, best)
-        it = max(stop, start)
+        with _InterruptFlag() as sigint:
+            for it in range(start, stop):
+                stage, local = _stage_at(config, it)
+                if stage != stage_of_optimizer:
+                    optimizer, stage_of_optimizer = _optimizer(model, config), stage
+                for group in optimizer.param_groups:
+                    group["lr"] = _lr(config, stage, local)
+                rng = np.random.default_rng([config.seed, it])
+                idx = rng.choice(len(train_pairs), size=min(config.batch_size, len(train_pairs)), replace=False)
+                terms = training_terms(model, [train_pairs[i] for i in idx], config, family, rng, refine=config.stages[stage].refine)
+                loss = _optimised(terms)
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(f"iteration {it}: the loss is not finite ({float(loss)}); terms: "
+                                             + ", ".join(f"{k} {float(v):.4g}" for k, v in terms.items()))
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                for k, v in terms.items():
+                    window.setdefault(k, []).append(float(v.detach()))
+                window.setdefault("loss", []).append(float(loss.detach()))
+                done = it + 1
+                bar.update(1)
+                bar.set_postfix(stage=config.stages[stage].name, loss=f"{float(loss.detach()):.3f}")
+                if done % config.log_every == 0 or done == stop:
+                    row = {"iteration": done, "stage": config.stages[stage].name, "lr": _lr(config, stage, local),
+                           "seconds": round(time.perf_counter() - t_start, 1), **{k: float(np.mean(v)) for k, v in window.items()}}
+                    window = {}
+                    metrics.append(row)
+                    _write_metrics(metrics_path, metrics)
+                if done % config.eval_every == 0 or done == config.iterations:
+                    val = {"iteration": done, "validation": evaluate(model, val_pairs, config, family)}
+                    metrics.append(val)
+                    _write_metrics(metrics_path, metrics)
+                    if val["validation"]["objective"] < best:
+                        best = val["validation"]["objective"]
+                        _save_checkpoint(best_path, model, config, family, done, optimizer, metrics, best)
+                if done % config.checkpoint_every == 0 or done == stop or sigint.raised:
+                    _save_checkpoint(last_path, model, config, family, done, optimizer, metrics, best)
+                if sigint.raised:
+                    interrupted = TrainingInterrupted(done, last_path)
+                    break
+            else:
+                it = max(stop, start)
     finally:
         bar.close()
-        log.close()
+    if interrupted is not None:
+        raise interrupted
     if it >= config.iterations:
         save_weights(model, out_dir / "weights.pt", config.to_dict())
     return TrainResult(model, it, metrics, out_dir, time.perf_counter() - t_start)

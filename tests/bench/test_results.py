@@ -1,6 +1,11 @@
 """Benchmark records and bench/RESULTS.md."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -65,3 +70,33 @@ def test_the_main_jobs_record_fills_the_readme_block(tmp_path):
     readme.write_text("no block")
     with pytest.raises(ValueError, match="has no results block"):
         update_readme_block(readme, json.loads(path.read_text()))
+
+
+_KILLED_WRITER = """
+import sys, time
+import planegeom.files as files
+from bench.results import record, write_record
+
+def hang(fd):                      # the new record is written, not yet renamed: the parent kills us here
+    print("writing", flush=True)
+    time.sleep(60)
+files.os.fsync = hang
+write_record(sys.argv[1], record("microbench", "planegeom microbench", {"pairs/s": "new"}, {"x": list(range(100000))}))
+"""
+
+
+def test_a_kill_during_a_record_write_leaves_the_old_record(tmp_path):
+    target = tmp_path / "microbench.json"
+    write_record(target, record("microbench", "planegeom microbench", {"pairs/s": "old"}, {}))
+    old = target.read_bytes()
+    repo = str(Path(__file__).resolve().parents[2])
+    child = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(target)], stdout=subprocess.PIPE, text=True,
+                             env={**os.environ, "PYTHONPATH": repo})
+    try:
+        assert child.stdout.readline().strip() == "writing"
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(30)
+    assert target.read_bytes() == old
+    assert [n for n in os.listdir(tmp_path) if n != "microbench.json"] == [n for n in os.listdir(tmp_path)
+                                                                         if n.startswith(".microbench.json.") and n.endswith(".part")]

@@ -60,16 +60,48 @@ def test_refusing_to_run_without_weights(monkeypatch, tmp_path):
             refiners.get(name)
 
 
-def test_a_family_without_shipped_weights_is_refused(monkeypatch, tmp_path, problems):
+def test_a_family_without_shipped_weights_is_reported_per_problem(monkeypatch, tmp_path, problems):
     shipped = dict(lr.SHIPPED_WEIGHTS)
     assert shipped["mp3d"].is_file()
     monkeypatch.setattr(lr, "SHIPPED_WEIGHTS", {"mp3d": shipped["mp3d"], "scannet": tmp_path / "missing.pt"})
-    problem = dataclasses.replace(problems[0], template_set="mp3d")
+    problem = dataclasses.replace(problems[3], template_set="mp3d")
     scannet = dataclasses.replace(problem, template_set="scannet")
     r = refiners.get("nopesac-soft")
-    assert r.refine(problem).pose is not None
-    with pytest.raises(ValueError, match="no trained NOPE-SAC weights are shipped for 'scannet'"):
-        r.refine(scannet)
+    alone = r.refine(problem)
+    mixed = r.refine_batch([scannet, problem, scannet])
+    for res in (mixed[0], mixed[2], r.refine(scannet)):
+        assert res.status == "no-weights" and res.hypotheses is None
+        assert res.pose.R.tobytes() == scannet.initial.R.tobytes() and res.pose.t.tobytes() == scannet.initial.t.tobytes()
+    assert mixed[1].status != "no-weights" and mixed[1].pose.R.tobytes() == alone.pose.R.tobytes()
+
+
+def test_nopesac_pi_reports_scannet_problems_per_problem():
+    # no ScanNet weights are shipped for the permutation-invariant head
+    assert not lr.PI_WEIGHTS["scannet"].is_file() and lr.PI_WEIGHTS["mp3d"].is_file()
+    P = pg.synth.random_pairs(3, pg.synth.RandomPairsConfig(num_planes=6, outlier_ratio=0.3), seed=2).problems()
+    batch = [P[0], dataclasses.replace(P[1], template_set="scannet"), P[2]]
+    res = refiners.get("nopesac-pi").refine_batch(batch)
+    assert [r.status == "no-weights" for r in res] == [False, True, False]
+
+
+def test_a_pose_worse_than_the_initial_one_says_so():
+    # Off the training distribution (noise-free random planes, no outliers) the shipped head often moves away
+    # from a good initial pose; the status says so where both plane-cost totals grow, and the pose is kept.
+    P = pg.synth.random_pairs(40, pg.synth.RandomPairsConfig(num_planes=6), seed=1)
+    problems = P.problems()
+    res = refiners.get("nopesac-soft").refine_batch(problems)
+    worse = np.array([r.status == "worse-than-initial" for r in res])
+    for p, r, w in zip(problems, res, worse):
+        n1, d1, n2, d2 = p.correspondences()
+        cost_r, cost_t = pg.plane_costs(np.stack([p.initial.R, r.pose.R]), np.stack([p.initial.t, r.pose.t]), n1, d1, n2, d2)
+        assert w == (cost_r[1].sum() > cost_r[0].sum() and cost_t[1].sum() > cost_t[0].sum())
+        assert r.hypotheses is not None   # the pose is the head's, not replaced
+    assert worse.sum() >= 10
+    rot0 = pg.rotation_error_deg(np.stack([p.initial.R for p in problems]), P.R_gt)
+    rot1 = pg.rotation_error_deg(np.stack([r.pose.R for r in res]), P.R_gt)
+    trans0 = pg.translation_error_m(np.stack([p.initial.t for p in problems]), P.t_gt)
+    trans1 = pg.translation_error_m(np.stack([r.pose.t for r in res]), P.t_gt)
+    assert np.all(((rot1 > rot0) | (trans1 > trans0))[worse])   # every flagged pose is further from the truth here
 
 
 def test_shipped_mp3d_weights_improve_the_initial_rotation():
@@ -112,7 +144,8 @@ def test_results_are_the_head_in_habitat_axes(name, weights_file, problems, rand
         assert res.hypotheses.shape == (m + 1,) and res.scores[0].shape == (m + 1,) and res.inliers.shape == (m,)
         np.testing.assert_allclose(res.scores[1], out.score_trans[b, :m + 1].numpy(), atol=1e-12)
         np.testing.assert_array_equal(res.inliers, keep[b, :m])
-        assert res.status == ("no-matches" if m == 0 else "ok")
+        worse = lr.worse_than_initial([p], [res])[0]
+        assert res.status == ("no-matches" if m == 0 else "worse-than-initial" if worse else "ok")
     # the official rules: no match -> the AIM reconstruction (hypothesis 0); one match -> its hypothesis
     for b, k in ((0, 0), (1, 1)):
         np.testing.assert_allclose(results[b].pose.R, results[b].hypotheses.R[k], atol=1e-12)
@@ -135,7 +168,7 @@ def test_official_checkpoint_file_and_match_limit(tmp_path, random_model_f64, pr
     torch.save({"model": learned.official_state_dict(copy.deepcopy(random_model_f64).float())}, path)
     r = refiners.get("nopesac-maxscore", weights=str(path))
     res = r.refine(problems[3])
-    assert res.status == "ok" and res.hypotheses.shape == (6,)
+    assert res.status in ("ok", "worse-than-initial") and res.hypotheses.shape == (6,)
     P = pg.synth.random_pairs(1, pg.synth.RandomPairsConfig(num_planes=51), seed=0).problems()
     with pytest.raises(ValueError, match="problems: item 0 has 51 matches; the NOPE-SAC head takes at most 50"):
         r.refine_batch(P)

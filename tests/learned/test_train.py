@@ -162,3 +162,83 @@ def test_cached_pair_sets_are_refused_when_made_by_another_generator(data, tmp_p
     assert len(_load_prepared(path, meta)) == len(data[0])
     with pytest.raises(ValueError, match="not a cached pair set"):
         _load_prepared(path, {**meta, "data_version": DATA_VERSION - 1})
+
+
+def _interrupt_at(monkeypatch, call: int):
+    """Send this process SIGINT (Ctrl-C) during the ``call``-th training step (1-based)."""
+    import os
+    import signal
+
+    import learned.train as lt
+
+    real, calls = lt.training_terms, []
+
+    def terms(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == call:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lt, "training_terms", terms)
+
+
+def test_ctrl_c_finishes_the_iteration_saves_a_checkpoint_and_resumes_exactly(data, tmp_path, monkeypatch):
+    from learned.train import TrainingInterrupted
+
+    config = _smoke("small", checkpoint_every=100)   # no regular checkpoint before the end
+    straight = train(config, "mp3d-like", tmp_path / "a", data=data, max_iterations=3, progress=False)
+    _interrupt_at(monkeypatch, 2)
+    with pytest.raises(TrainingInterrupted, match=r"interrupted after iteration 2; checkpoint saved to .*last\.pt") as exc:
+        train(config, "mp3d-like", tmp_path / "b", data=data, max_iterations=3, progress=False)
+    assert exc.value.iteration == 2 and load_checkpoint(tmp_path / "b" / "last.pt").iteration == 2
+    monkeypatch.undo()
+    resumed = train(config, "mp3d-like", tmp_path / "b", data=data, max_iterations=3, resume=True, progress=False)
+    for k, v in straight.model.state_dict().items():
+        assert torch.equal(resumed.model.state_dict()[k], v), k
+
+
+def test_cli_ctrl_c_is_one_line(data, tmp_path, monkeypatch, capsys):
+    import learned.configs
+    import learned.train as lt
+
+    monkeypatch.setattr(learned.configs, "get_config", lambda name: _smoke("small", checkpoint_every=100))
+    monkeypatch.setattr(lt, "training_data", lambda *a, **k: data)
+    _interrupt_at(monkeypatch, 1)
+    assert main(["train", "--out", str(tmp_path / "run"), "--max-iterations", "3", "--quiet"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("planegeom: training interrupted after iteration 1; checkpoint saved to")
+    assert "--resume" in err[0]
+    assert load_checkpoint(tmp_path / "run" / "last.pt").iteration == 1
+
+
+def test_resume_trims_the_metrics_to_the_checkpoint(data, tmp_path):
+    config = _smoke("small")
+    train(config, "mp3d-like", tmp_path, data=data, max_iterations=2, progress=False)
+    with (tmp_path / "metrics.jsonl").open("a") as f:   # a run killed after logging iteration 3, before its checkpoint
+        f.write(json.dumps({"iteration": 3, "stage": "refine", "loss": 1.0}) + "\n" + '{"iteration": 4, "sta')
+    train(config, "mp3d-like", tmp_path, data=data, max_iterations=3, resume=True, progress=False)
+    lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in lines if "loss" in r] == [1, 2, 3]
+    assert [r["iteration"] for r in lines if "validation" in r] == [3]
+
+
+def test_the_weights_loader_reads_the_checkpoints_training_writes(data, tmp_path):
+    from planegeom.synth import random_pairs
+
+    config = _smoke("small", eval_every=1)
+    result = train(config, "mp3d-like", tmp_path, data=data, max_iterations=2, progress=False)
+    for name in ("last.pt", "best.pt"):
+        model = learned.load_weights(tmp_path / name)
+        ck = load_checkpoint(tmp_path / name)
+        for k, v in ck.model.state_dict().items():
+            assert torch.equal(model.state_dict()[k], v), (name, k)
+    for k, v in result.model.state_dict().items():
+        assert torch.equal(learned.load_weights(tmp_path / "last.pt").state_dict()[k], v), k
+    problem = random_pairs(1).problems()[0]
+    assert pg_refine(str(tmp_path / "last.pt"), problem).status in ("ok", "worse-than-initial")
+
+
+def pg_refine(weights, problem):
+    import planegeom as pg
+
+    return pg.refiners.get("nopesac-soft", weights=weights).refine(problem)

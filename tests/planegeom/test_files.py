@@ -92,3 +92,22 @@ def test_written_files_get_the_usual_mode_not_mkstemp_s_private_one(tmp_path):
         assert old.stat().st_mode & 0o777 == 0o640       # replacing a file keeps its mode
     finally:
         os.umask(mask)
+
+
+def test_a_folder_where_no_file_can_be_created_is_found_before_work():
+    # sysfs refuses new files even to root, whom os.access lets through
+    with pytest.raises(ValueError, match=r"^json: (cannot write in the folder '/sys'|the folder '/sys' is not writable)"):
+        check_output_path("/sys/x.json", "json")
+
+
+def test_an_os_error_while_writing_is_a_value_error_naming_the_argument(tmp_path):
+    import errno
+
+    target = tmp_path / "a.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(ValueError, match=r"^out: writing '.*a\.bin' failed \(No space left on device\)"):
+        with atomic_write(target) as f:
+            f.write(b"partial")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert target.read_bytes() == b"old"
+    assert sorted(os.listdir(tmp_path)) == ["a.bin"]
