@@ -56,19 +56,29 @@ def scal_out(x: np.ndarray) -> np.ndarray:
 # --- small linear algebra ----------------------------------------------------------------------
 
 
+#: Up to this many entries ``ordered_sum`` adds them in a Python loop, beyond it with ``np.add.accumulate``
+#: (the same order, so the same bytes).
+ORDERED_LOOP_MAX = 256
+
+
 def ordered_sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Sum of x along ``axis``, adding the entries one after another in index order (``np.add.accumulate``).
+    """Sum of x along ``axis``, adding the entries one after another in index order.
 
     numpy's ``sum`` and ``einsum`` group the terms by the array's length and memory layout (pairwise
     and SIMD summation), so a problem's total would change in its last bits with the batch it sits in
     and with the padding after it. Here a total depends only on its own entries, and zero padding after
-    them adds nothing (the final + 0.0 turns a -0 total into +0): what makes ``refine(p)`` equal
-    ``refine_batch([..., p, ...])`` byte for byte.
+    them adds nothing (starting from +0, or the final + 0.0, turns a -0 total into +0): what makes
+    ``refine(p)`` equal ``refine_batch([..., p, ...])`` byte for byte.
     """
     x = np.asarray(x)
-    if x.shape[axis] == 0:
-        return np.zeros(np.delete(x.shape, axis % x.ndim).tolist(), dtype=np.result_type(x.dtype, np.float64))
-    return np.add.accumulate(x, axis=axis).take(-1, axis=axis) + 0.0
+    n = x.shape[axis]
+    if n > ORDERED_LOOP_MAX:   # one C loop, at the cost of a temporary of x's size
+        return np.add.accumulate(x, axis=axis).take(-1, axis=axis) + 0.0
+    rows = np.moveaxis(x, axis, 0)
+    out = np.zeros(rows.shape[1:], dtype=np.result_type(x.dtype, np.float64))
+    for row in rows:   # few entries: in place, no temporary
+        out += row
+    return out
 
 
 def ordered_matsum(w: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

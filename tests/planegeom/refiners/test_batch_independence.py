@@ -69,3 +69,13 @@ def test_refine_equals_refine_batch_byte_for_byte(name):
     k = len(problems) // 2
     batch = refiner.refine_batch([problems[-1], problems[k], problems[k]])
     assert [_fingerprint(r) for r in batch] == [alone[-1], alone[k], alone[k]]
+
+
+@pytest.mark.parametrize("name", ["closed-form", "ransac-3pl", "oneplane-soft"])
+def test_long_match_lists_in_a_batch_padded_past_them(name):
+    # 200 matches alone are summed by one code path, padded to 300 in a batch by another: the same bytes
+    cfg = RandomPairsConfig(outlier_ratio=0.3, normal_noise_deg=1.0, offset_noise_m=0.02)
+    short = random_pairs(1, dataclasses.replace(cfg, num_planes=200), seed=1).problems()[0]
+    long = random_pairs(1, dataclasses.replace(cfg, num_planes=300), seed=2).problems()[0]
+    refiner = pg.refiners.get(name)
+    assert _fingerprint(refiner.refine_batch([long, short])[1]) == _fingerprint(refiner.refine(short))
