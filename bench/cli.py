@@ -54,6 +54,20 @@ def _microbench(args) -> int:
     return 0
 
 
+def _membench(args) -> int:
+    from .memory import MATCHES, format_memory, memory_headline, plane_only_refiners, run_memory
+
+    known = plane_only_refiners()
+    unknown = [m for m in args.methods or () if m not in known]
+    if unknown:
+        raise ValueError(f"methods: {', '.join(map(repr, unknown))} cannot run on planes alone here; choose from {', '.join(known)}")
+    report = run_memory(args.methods, args.matches or MATCHES, seed=args.seed, timeout_s=args.timeout,
+                        progress=not args.quiet)
+    print(format_memory(report))
+    _save_record(args, "membench", memory_headline(report), report)
+    return 0
+
+
 def _compare(args) -> int:
     from .compare import compare_headline, compare_report, format_compare, render_extra_missing, run_compare
 
@@ -370,6 +384,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.add_argument("--json", help="also write the run as a results record (bench.results), e.g. bench/results/reproduce.json")
     rp.set_defaults(func=_reproduce)
+
+    me = sub.add_parser("membench", help="peak memory of every plane-only refiner at 10^3, 10^4 and 10^5 matches "
+                        "(one process each)")
+    me.add_argument("--matches", type=_positive_int, nargs="+", help="numbers of matches (default: 1000 10000 100000)")
+    me.add_argument("--methods", nargs="+", help="refiner names (default: every plane-only refiner)")
+    me.add_argument("--seed", type=int, default=0)
+    me.add_argument("--timeout", type=float, default=300.0, help="seconds allowed per refiner and M")
+    me.add_argument("--quiet", action="store_true", help="no progress lines")
+    me.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
+    me.set_defaults(func=_membench)
 
     rs = sub.add_parser("results", help="regenerate bench/RESULTS.md from the benchmark records in bench/results/")
     rs.add_argument("--dir", help="folder of records (default: bench/results)")
