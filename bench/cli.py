@@ -68,6 +68,27 @@ def _membench(args) -> int:
     return 0
 
 
+def _fuzz(args) -> int:
+    from .fuzz import format_fuzz, fuzz_headline, run_fuzz
+    from .memory import plane_only_refiners
+
+    known = plane_only_refiners()
+    unknown = [m for m in args.methods or () if m not in known]
+    if unknown:
+        raise ValueError(f"methods: {', '.join(map(repr, unknown))} cannot run on planes alone here; choose from {', '.join(known)}")
+    try:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    except ModuleNotFoundError:
+        pass
+    report = run_fuzz(args.problems, args.slow_problems, args.methods, seed=args.seed, chunk_size=args.chunk,
+                      recheck_every=args.recheck_every, progress=not args.quiet)
+    print(format_fuzz(report))
+    _save_record(args, "fuzz", fuzz_headline(report), report)
+    return 0
+
+
 def _compare(args) -> int:
     from .compare import compare_headline, compare_report, format_compare, render_extra_missing, run_compare
 
@@ -394,6 +415,21 @@ def build_parser() -> argparse.ArgumentParser:
     me.add_argument("--quiet", action="store_true", help="no progress lines")
     me.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     me.set_defaults(func=_membench)
+
+    fz = sub.add_parser("fuzz", help="every plane-only refiner on random, degenerate and hostile problems: counts of NaN, "
+                        "non-rotations, exceptions, batch-dependent results and statuses")
+    fz.add_argument("--problems", type=_positive_int, default=10_000, help="problems for the vectorised core refiners")
+    fz.add_argument("--slow-problems", type=_positive_int, help="problems for the others (default: the smaller of "
+                    "--problems and 10000)")
+    fz.add_argument("--methods", nargs="+", help="refiner names (default: every plane-only refiner)")
+    fz.add_argument("--seed", type=int, default=0)
+    fz.add_argument("--chunk", type=_positive_int, default=512, help="problems per batch")
+    fz.add_argument("--recheck-every", type=_positive_int, default=1, help="refine every k-th chunk again in other "
+                    "batches (default: every chunk; a sample of each chunk is always refined alone too)")
+    fz.add_argument("--threads", type=_positive_int, default=1, help="torch threads of the learned heads")
+    fz.add_argument("--quiet", action="store_true", help="no progress line")
+    fz.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
+    fz.set_defaults(func=_fuzz)
 
     rs = sub.add_parser("results", help="regenerate bench/RESULTS.md from the benchmark records in bench/results/")
     rs.add_argument("--dir", help="folder of records (default: bench/results)")

@@ -6,7 +6,8 @@ resident memory, resets the kernel's peak counter, refines the problem once and 
 memory since (VmHWM). The record gives both and their difference, the memory the refinement added; a
 refiner whose memory is linear in M adds about ten times more from M = 10^4 to 10^5, one that builds
 M x M arrays a hundred times more. A run past ``timeout_s`` is reported as such, and so is a refiner
-that refuses the problem (the learned heads take at most 50 matches).
+that refuses the problem (the learned heads take at most 50 matches) or fails (each process may map
+at most ``ADDRESS_LIMIT`` bytes).
 """
 
 from __future__ import annotations
@@ -90,13 +91,22 @@ def measure(name: str, matches: int, seed: int = 0) -> dict:
             "seconds": round(seconds, 3), "status": result.status, "peak_since": "refinement" if reset else "start"}
 
 
+#: Address-space limit of each measuring process (bytes): a refiner that needs more fails with a
+#: MemoryError there instead of pushing a shared machine into swap.
+ADDRESS_LIMIT = 16 * 2**30
+
+
+def _child_setup() -> None:
+    os.nice(10)
+    resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_LIMIT, ADDRESS_LIMIT))
+
+
 def _run_one(name: str, matches: int, seed: int, timeout_s: float) -> dict:
     cmd = [sys.executable, "-m", "bench.memory", name, str(matches), str(seed)]
     root = str(Path(__file__).resolve().parents[1])   # this checkout's packages, not another install's
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env,
-                              preexec_fn=lambda: os.nice(10))
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env, preexec_fn=_child_setup)
     except subprocess.TimeoutExpired:
         return {"timeout_s": timeout_s}
     if done.returncode != 0:
