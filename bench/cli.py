@@ -54,13 +54,20 @@ def _microbench(args) -> int:
     return 0
 
 
-def _membench(args) -> int:
-    from .memory import MATCHES, format_memory, memory_headline, plane_only_refiners, run_memory
+def _check_plane_only_methods(args) -> None:
+    """``--methods`` of membench and fuzz: refiners that run on planes alone here, else ValueError naming them."""
+    from .memory import plane_only_refiners
 
     known = plane_only_refiners()
     unknown = [m for m in args.methods or () if m not in known]
     if unknown:
         raise ValueError(f"methods: {', '.join(map(repr, unknown))} cannot run on planes alone here; choose from {', '.join(known)}")
+
+
+def _membench(args) -> int:
+    from .memory import MATCHES, format_memory, memory_headline, run_memory
+
+    _check_plane_only_methods(args)
     report = run_memory(args.methods, args.matches or MATCHES, seed=args.seed, timeout_s=args.timeout,
                         progress=not args.quiet)
     print(format_memory(report))
@@ -70,12 +77,8 @@ def _membench(args) -> int:
 
 def _fuzz(args) -> int:
     from .fuzz import format_fuzz, fuzz_headline, run_fuzz
-    from .memory import plane_only_refiners
 
-    known = plane_only_refiners()
-    unknown = [m for m in args.methods or () if m not in known]
-    if unknown:
-        raise ValueError(f"methods: {', '.join(map(repr, unknown))} cannot run on planes alone here; choose from {', '.join(known)}")
+    _check_plane_only_methods(args)
     try:
         import torch
 

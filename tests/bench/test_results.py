@@ -1,16 +1,12 @@
 """Benchmark records and bench/RESULTS.md."""
 
 import json
-import os
-import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 from bench import cli
 from bench.results import load_records, record, render_results, update_results, write_record
+from tests.killed_writer import kill_while_writing, leftovers
 
 
 def test_a_record_carries_its_command_code_and_headline(tmp_path):
@@ -89,14 +85,6 @@ def test_a_kill_during_a_record_write_leaves_the_old_record(tmp_path):
     target = tmp_path / "microbench.json"
     write_record(target, record("microbench", "planegeom microbench", {"pairs/s": "old"}, {}))
     old = target.read_bytes()
-    repo = str(Path(__file__).resolve().parents[2])
-    child = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(target)], stdout=subprocess.PIPE, text=True,
-                             env={**os.environ, "PYTHONPATH": repo})
-    try:
-        assert child.stdout.readline().strip() == "writing"
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(30)
+    kill_while_writing(_KILLED_WRITER, str(target))
     assert target.read_bytes() == old
-    assert [n for n in os.listdir(tmp_path) if n != "microbench.json"] == [n for n in os.listdir(tmp_path)
-                                                                         if n.startswith(".microbench.json.") and n.endswith(".part")]
+    assert leftovers(tmp_path, "microbench.json") == []

@@ -6,16 +6,8 @@ import numpy as np
 import pytest
 
 import planegeom as pg
+from bench.memory import plane_only_refiners
 from planegeom.synth import RandomPairsConfig, random_pairs
-
-
-def _plane_only_refiners():
-    out = []
-    for name in pg.refiners.names():
-        cls = pg.refiners.refiner_class(name)
-        if not cls.requires and not cls.unavailable():
-            out.append(name)
-    return out
 
 
 def _problems():
@@ -52,7 +44,7 @@ def _fingerprint(r: pg.RefineResult):
     return [np.asarray(a).tobytes() for a in arrays], r.status, r.iterations
 
 
-@pytest.mark.parametrize("name", _plane_only_refiners())
+@pytest.mark.parametrize("name", plane_only_refiners())
 def test_refine_equals_refine_batch_byte_for_byte(name):
     refiner = pg.refiners.get(name)
     problems = _problems()

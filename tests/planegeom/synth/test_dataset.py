@@ -2,22 +2,19 @@
 
 import json
 import os
-import signal
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
 
 from planegeom.synth import generate, get_preset, load_dataset, preset_meta, save_dataset
+from tests.killed_writer import kill_while_writing, leftovers
 
 #: the arrays every pair file holds (the format of planegeom.synth.dataset), beside format, meta and template_set
 REQUIRED = [f"{k}_{x}" for k in ("pose", "initial", "world_from_cam1", "world_from_cam2") for x in "Rt"] + [
     "K", "mask_shape", "overlap", "rank", "match_scores", "source1", "source2",
     *[f"{k}_{x}" for k in ("det1", "det2", "gt1", "gt2") for x in ("count", "normals", "offsets", "masks")],
     "det1_embeddings", "det2_embeddings", *[f"{k}{x}" for k in ("matches", "gt_matches_det", "gt_matches") for x in ("", "_count")]]
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 
 @pytest.fixture(scope="module")
@@ -128,14 +125,7 @@ _SLOW_WRITER = textwrap.dedent("""
 def test_a_kill_during_the_write_leaves_the_old_file(good, tmp_path):
     target = tmp_path / "set.npz"
     target.write_bytes(good[0].read_bytes())
-    child = subprocess.Popen([sys.executable, "-c", _SLOW_WRITER, str(target)], stdout=subprocess.PIPE, text=True,
-                             env={**os.environ, "PYTHONPATH": REPO})
-    try:
-        assert child.stdout.readline().strip() == "writing"
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(30)
+    kill_while_writing(_SLOW_WRITER, str(target))
     assert target.read_bytes() == good[0].read_bytes()
     assert load_dataset(target).meta["preset"] == "mp3d-realistic"
-    # the only other file is the killed writer's hidden temporary; the target was never touched
-    assert all(n.startswith(".set.npz.") and n.endswith(".part") for n in os.listdir(tmp_path) if n != "set.npz")
+    assert leftovers(tmp_path, "set.npz") == []   # only the killed writer's hidden temporary, if any
