@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import bench.generate
+import bench.tune
 import planegeom.synth
 from bench import cli
 
@@ -18,8 +19,9 @@ def no_work(monkeypatch):
     """Fail the test if a pair is generated or a training step runs (the error must come first)."""
     def forbidden(*args, **kwargs):
         raise AssertionError("work started before the error")
-    monkeypatch.setattr(planegeom.synth, "generate", forbidden)
-    monkeypatch.setattr(bench.generate, "generate", forbidden)
+    # every module that binds the name at import is imported above, so the patches are undone with the test
+    for module in (planegeom.synth, bench.generate, bench.tune):
+        monkeypatch.setattr(module, "generate", forbidden)
     import learned.train
     monkeypatch.setattr(learned.train, "training_data", forbidden)
 
