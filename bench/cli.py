@@ -123,24 +123,32 @@ def _rgbd(args) -> int:
     return 0
 
 
-def _generate(args) -> int:
+def _generate_outputs(args) -> None:
+    """generate's output paths, checked before anything else (even the render extra's import): --out ends in
+    .npz, --plot (or the report's PNG beside --out) in .png, and both can be written; sets ``args.plot_path``."""
     from planegeom.files import check_output_path
+
+    if not args.out and not args.report and not args.plot:
+        raise ValueError("out: give --out FILE, --report or --plot (otherwise nothing is kept)")
+    if args.out:
+        check_output_path(args.out, "out", suffix=".npz")
+    args.plot_path = args.plot
+    if args.report and not args.plot:
+        args.plot_path = (args.out[:-4] if args.out else f"{args.preset}-seed{args.seed}") + "-report.png"
+    if args.plot_path:
+        check_output_path(args.plot_path, "plot", suffix=".png")
+
+
+def _generate(args) -> int:
+    n = 100 if args.subset else args.n
+    _generate_outputs(args)
+    plot = args.plot_path
     from planegeom.synth import get_preset
 
     from .generate import check_generate_memory, check_plot_extra, run_generate
 
-    n = 100 if args.subset else args.n
-    if not args.out and not args.report and not args.plot:
-        raise ValueError("out: give --out FILE, --report or --plot (otherwise nothing is kept)")
     get_preset(args.preset)
-    # Every output path is checked before the run, not found unwritable after it.
-    if args.out:
-        check_output_path(args.out, "out", suffix=".npz")
-    plot = args.plot
-    if args.report and not plot:
-        plot = (args.out[:-4] if args.out else f"{args.preset}-seed{args.seed}") + "-report.png"
     if plot:
-        check_output_path(plot, "plot", suffix=".png")
         check_plot_extra()
     check_generate_memory(args.preset, n, args.seed)
     print(run_generate(args.preset, n, args.seed, args.out, report=args.report, plot=plot,
@@ -490,6 +498,8 @@ def main(argv=None) -> int:
     args.argv = argv
     try:
         _check_json(args)
+        if args.command == "generate":
+            _generate_outputs(args)   # a bad output path is found before any import or work
         _require_render(args)
         return args.func(args)
     except ValueError as exc:
