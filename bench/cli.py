@@ -54,6 +54,44 @@ def _microbench(args) -> int:
     return 0
 
 
+def _check_plane_only_methods(args) -> None:
+    """``--methods`` of membench and fuzz: refiners that run on planes alone here, else ValueError naming them."""
+    from .memory import plane_only_refiners
+
+    known = plane_only_refiners()
+    unknown = [m for m in args.methods or () if m not in known]
+    if unknown:
+        raise ValueError(f"methods: {', '.join(map(repr, unknown))} cannot run on planes alone here; choose from {', '.join(known)}")
+
+
+def _membench(args) -> int:
+    from .memory import MATCHES, format_memory, memory_headline, run_memory
+
+    _check_plane_only_methods(args)
+    report = run_memory(args.methods, args.matches or MATCHES, seed=args.seed, timeout_s=args.timeout,
+                        progress=not args.quiet)
+    print(format_memory(report))
+    _save_record(args, "membench", memory_headline(report), report)
+    return 0
+
+
+def _fuzz(args) -> int:
+    from .fuzz import format_fuzz, fuzz_headline, run_fuzz
+
+    _check_plane_only_methods(args)
+    try:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    except ModuleNotFoundError:
+        pass
+    report = run_fuzz(args.problems, args.slow_problems, args.methods, seed=args.seed, chunk_size=args.chunk,
+                      recheck_every=args.recheck_every, progress=not args.quiet)
+    print(format_fuzz(report))
+    _save_record(args, "fuzz", fuzz_headline(report), report)
+    return 0
+
+
 def _compare(args) -> int:
     from .compare import compare_headline, compare_report, format_compare, render_extra_missing, run_compare
 
@@ -109,15 +147,34 @@ def _mapbench(args) -> int:
     return 0
 
 
-def _generate(args) -> int:
-    from .generate import run_generate
+def _generate_outputs(args) -> None:
+    """generate's output paths, checked before anything else (even the render extra's import): --out ends in
+    .npz, --plot (or the report's PNG beside --out) in .png, and both can be written; sets ``args.plot_path``."""
+    from planegeom.files import check_output_path
 
-    n = 100 if args.subset else args.n
     if not args.out and not args.report and not args.plot:
         raise ValueError("out: give --out FILE, --report or --plot (otherwise nothing is kept)")
-    plot = args.plot
-    if args.report and not plot:
-        plot = (args.out[:-4] if args.out and args.out.endswith(".npz") else args.out or f"{args.preset}-seed{args.seed}") + "-report.png"
+    if args.out:
+        check_output_path(args.out, "out", suffix=".npz")
+    args.plot_path = args.plot
+    if args.report and not args.plot:
+        args.plot_path = (args.out[:-4] if args.out else f"{args.preset}-seed{args.seed}") + "-report.png"
+    if args.plot_path:
+        check_output_path(args.plot_path, "plot", suffix=".png")
+
+
+def _generate(args) -> int:
+    n = 100 if args.subset else args.n
+    _generate_outputs(args)
+    plot = args.plot_path
+    from planegeom.synth import get_preset
+
+    from .generate import check_generate_memory, check_plot_extra, run_generate
+
+    get_preset(args.preset)
+    if plot:
+        check_plot_extra()
+    check_generate_memory(args.preset, n, args.seed)
     print(run_generate(args.preset, n, args.seed, args.out, report=args.report, plot=plot,
                        workers=args.workers, progress=not args.quiet))
     return 0
@@ -240,7 +297,11 @@ def _tune(args) -> int:
         for name, value in chosen.items():
             print(f"  {name} = {value:.4g}")
         return 0
-    from .tune import format_tune, run_tune
+    from .tune import GRIDS, format_tune, run_tune
+
+    unknown = [m for m in args.methods or () if m not in GRIDS]
+    if unknown:
+        raise ValueError(f"methods: no tuning grid for {', '.join(map(repr, unknown))}; tunable: {', '.join(GRIDS)}")
 
     result, init = run_tune(args.preset, args.pairs, args.seed, args.methods)
     print(format_tune(result, init, args.preset, args.pairs, args.seed))
@@ -449,6 +510,31 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", help="also write the run as a results record (bench.results), e.g. bench/results/reproduce.json")
     rp.set_defaults(func=_reproduce)
 
+    me = sub.add_parser("membench", help="peak memory of every plane-only refiner at 10^3, 10^4 and 10^5 matches "
+                        "(one process each)")
+    me.add_argument("--matches", type=_positive_int, nargs="+", help="numbers of matches (default: 1000 10000 100000)")
+    me.add_argument("--methods", nargs="+", help="refiner names (default: every plane-only refiner)")
+    me.add_argument("--seed", type=int, default=0)
+    me.add_argument("--timeout", type=float, default=300.0, help="seconds allowed per refiner and M")
+    me.add_argument("--quiet", action="store_true", help="no progress lines")
+    me.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
+    me.set_defaults(func=_membench)
+
+    fz = sub.add_parser("fuzz", help="every plane-only refiner on random, degenerate and hostile problems: counts of NaN, "
+                        "non-rotations, exceptions, batch-dependent results and statuses")
+    fz.add_argument("--problems", type=_positive_int, default=10_000, help="problems for the vectorised core refiners")
+    fz.add_argument("--slow-problems", type=_positive_int, help="problems for the others (default: the smaller of "
+                    "--problems and 10000)")
+    fz.add_argument("--methods", nargs="+", help="refiner names (default: every plane-only refiner)")
+    fz.add_argument("--seed", type=int, default=0)
+    fz.add_argument("--chunk", type=_positive_int, default=512, help="problems per batch")
+    fz.add_argument("--recheck-every", type=_positive_int, default=1, help="refine every k-th chunk again in other "
+                    "batches (default: every chunk; a sample of each chunk is always refined alone too)")
+    fz.add_argument("--threads", type=_positive_int, default=1, help="torch threads of the learned heads")
+    fz.add_argument("--quiet", action="store_true", help="no progress line")
+    fz.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
+    fz.set_defaults(func=_fuzz)
+
     rs = sub.add_parser("results", help="regenerate bench/RESULTS.md from the benchmark records in bench/results/")
     rs.add_argument("--dir", help="folder of records (default: bench/results)")
     rs.add_argument("--out", help="markdown file to write (default: bench/RESULTS.md)")
@@ -495,6 +581,8 @@ def _require_render(args) -> None:
 
 
 def main(argv=None) -> int:
+    """Run the command; a user error (ValueError: a bad argument, file or path) is one line on stderr and
+    exit status 2, Ctrl-C one line and status 130; anything else is a bug and keeps its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -503,11 +591,16 @@ def main(argv=None) -> int:
     args.argv = argv
     try:
         _check_json(args)
+        if args.command == "generate":
+            _generate_outputs(args)   # a bad output path is found before any import or work
         _require_render(args)
         return args.func(args)
     except ValueError as exc:
         print(f"planegeom: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        print(f"planegeom: {str(exc) or 'interrupted'}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import pytest
 
 from bench import cli
 from bench.results import load_records, record, render_results, update_results, write_record
+from tests.killed_writer import kill_while_writing, leftovers
 
 
 def test_a_record_carries_its_command_code_and_headline(tmp_path):
@@ -77,3 +78,25 @@ def test_the_accuracy_record_fills_its_readme_block(tmp_path):
     readme.write_text(f"a\n{ACCURACY_BLOCK[0]}\nold\n{ACCURACY_BLOCK[1]}\nb\n")
     text = update_readme_block(readme, json.loads(path.read_text()))
     assert "| `mp3d-noise-0.1m-5deg` |" in text and "old" not in text and text.endswith(f"{ACCURACY_BLOCK[1]}\nb\n")
+
+
+_KILLED_WRITER = """
+import sys, time
+import planegeom.files as files
+from bench.results import record, write_record
+
+def hang(fd):                      # the new record is written, not yet renamed: the parent kills us here
+    print("writing", flush=True)
+    time.sleep(60)
+files.os.fsync = hang
+write_record(sys.argv[1], record("microbench", "planegeom microbench", {"pairs/s": "new"}, {"x": list(range(100000))}))
+"""
+
+
+def test_a_kill_during_a_record_write_leaves_the_old_record(tmp_path):
+    target = tmp_path / "microbench.json"
+    write_record(target, record("microbench", "planegeom microbench", {"pairs/s": "old"}, {}))
+    old = target.read_bytes()
+    kill_while_writing(_KILLED_WRITER, str(target))
+    assert target.read_bytes() == old
+    assert leftovers(tmp_path, "microbench.json") == []
