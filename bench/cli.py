@@ -316,8 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train NOPE-SAC (pose head and matcher) on a family's synthetic training streams")
     tr.add_argument("--preset", default="mp3d-like", help="the family (mp3d-like or scannet-like); training reads its "
                     "*-train and *-realistic-train streams, never the test set")
-    tr.add_argument("--config", choices=("small", "small-pi", "paper"), default="small",
-                    help="learned.configs: reduced widths, the same with permutation-invariant scoring, or the official sizes")
+    tr.add_argument("--config", choices=("small", "small-pi", "small-noaim", "small-nowarp", "paper"), default="small",
+                    help="learned.configs: reduced widths, the same with permutation-invariant scoring, without the AIM, "
+                         "without the plane warping (the paper's AIM / warping ablation), or the official sizes")
     tr.add_argument("--out", required=True, help="output directory (checkpoints, metrics.jsonl, cached pair sets)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     tr.add_argument("--max-iterations", type=_positive_int, help="stop after this many iterations in total (resumable)")

@@ -141,6 +141,9 @@ def _require_official_layout(model) -> None:
     if model.pose_head.scoring != "mlp50":
         raise ValueError(f"model: its pose head scores hypotheses with {model.pose_head.scoring!r}, which has no "
                          "official layout (only the faithful 'mlp50' scoring does)")
+    if not model.pose_head.uses_aim:
+        raise ValueError("model: its pose head has no AIM (aim=False) but learned constant start features, which have "
+                         "no official layout")
 
 
 def load_official_state_dict(state_dict, model: NopeSAC | None = None) -> OfficialLoad:

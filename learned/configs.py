@@ -57,7 +57,9 @@ class TrainConfig:
     (batch order and random poses). Data: train_pairs and val_pairs (generated once from the family's
     ``*-train`` and ``*-realistic-train`` presets, ``realistic_share`` of them realistic; training
     seed ``data_seed``, validation seed ``data_seed + 1``, both >= 1 so never the test sets' seed 0).
-    Logging: log_every, eval_every, checkpoint_every (iterations).
+    Logging: log_every, eval_every, checkpoint_every (iterations). Ablation (paper tab:cam_AIM_warpPlane_ab):
+    aim and warp_planes, the ``PoseHead`` switches (True, True: the paper's head); a config stored without
+    them (files written before they existed) reads back as both True.
     """
 
     name: str
@@ -85,6 +87,8 @@ class TrainConfig:
     eval_every: int = 1000
     checkpoint_every: int = 500
     scoring: str = "mlp50"
+    aim: bool = True
+    warp_planes: bool = True
 
     def __post_init__(self):
         from .pose_head import SCORINGS
@@ -107,6 +111,9 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected a finite non-negative number, got {v!r}")
         if not 0.0 <= self.realistic_share <= 1.0:
             raise ValueError(f"realistic_share: expected a number in [0, 1], got {self.realistic_share!r}")
+        for name in ("aim", "warp_planes"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: expected True or False, got {getattr(self, name)!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed!r}")
 
@@ -125,7 +132,8 @@ class TrainConfig:
         from .pose_head import PoseHead
 
         head = PoseHead(pose_dim=self.pose_dim, geo_dim=self.geo_dim, decoder_dim=self.decoder_dim,
-                        score_hidden=self.score_hidden, score_dim=self.score_dim, scoring=self.scoring)
+                        score_hidden=self.score_hidden, score_dim=self.score_dim, scoring=self.scoring,
+                        aim=self.aim, warp_planes=self.warp_planes)
         matcher = PlaneMatcher(self.matcher_dim, self.matcher_heads, self.matcher_rounds, sinkhorn_iters=self.sinkhorn_iters)
         return NopeSAC(head, matcher)
 
@@ -168,7 +176,12 @@ SMALL = TrainConfig("small", pose_dim=64, geo_dim=256, decoder_dim=128, score_hi
 #: ``small`` with the permutation-invariant hypothesis scoring (``PoseHead(scoring="set")``), beyond the paper
 SMALL_PI = SMALL.replace(name="small-pi", scoring="set")
 
-CONFIGS = {"small": SMALL, "small-pi": SMALL_PI, "paper": PAPER}
+#: ``small`` without the AIM (the paper's "Warp Plane" row of tab:cam_AIM_warpPlane_ab: ``PoseHead(aim=False)``)
+SMALL_NOAIM = SMALL.replace(name="small-noaim", aim=False)
+#: ``small`` without the plane warping (the paper's "AIM" row: ``PoseHead(warp_planes=False)``)
+SMALL_NOWARP = SMALL.replace(name="small-nowarp", warp_planes=False)
+
+CONFIGS = {"small": SMALL, "small-pi": SMALL_PI, "small-noaim": SMALL_NOAIM, "small-nowarp": SMALL_NOWARP, "paper": PAPER}
 
 
 def get_config(name: str) -> TrainConfig:

@@ -26,6 +26,7 @@ __all__ = [
     "split_planes",
     "unit",
     "geometry_rows",
+    "local_geometry_rows",
     "hypothesis_costs",
     "normal_angle_and_offset",
     "post_filter",
@@ -98,6 +99,20 @@ def geometry_rows(p1: torch.Tensor, p2: torch.Tensor, R: torch.Tensor, t: torch.
     n2, d2 = split_planes(habitat_from_opencv(p2))
     rows = torch.cat([sig[..., None] * n1w, (sig * d1w)[..., None], n2, d2[..., None]], dim=-1)
     return rows, sig
+
+
+def local_geometry_rows(p1: torch.Tensor, p2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """G's 8 numbers per correspondence without the warp: each view's plane as it is (section 2.3).
+
+    The official ``WARP_PLANE_IN_CAM_REF_ON = False`` branch (the paper's "Warp Plane" ablation,
+    tab:cam_AIM_warpPlane_ab): p1, p2 (P, 3) matched planes n*d of views 1 and 2 (OpenCV, metres), no
+    pose, no flip. Returns (rows (P, 8), sig (P,)) with rows = [n1 (3), d1 (1), n2 (3), d2 (1)] (the
+    official split, ``split_planes``) and sig = +1 (the offsets are the local ones, d >= 0).
+    """
+    n1, d1 = split_planes(p1)
+    n2, d2 = split_planes(p2)
+    rows = torch.cat([n1, d1[..., None], n2, d2[..., None]], dim=-1)
+    return rows, torch.ones_like(d1)
 
 
 def hypothesis_costs(p1: torch.Tensor, p2: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -108,6 +108,8 @@ def reconstruction_loss(head: PoseHead, q: torch.Tensor, t: torch.Tensor, prefix
     """
     if not isinstance(head, PoseHead):
         raise ValueError(f"head: expected a PoseHead, got {type(head).__name__}")
+    if not head.uses_aim:
+        raise ValueError("head: built with aim=False, so it has no AIM to reconstruct poses with")
     aim = head.aim(q.detach(), t.detach())
     l_t, l_q = pose_loss(aim.q, aim.t, aim.q_used, t.detach().to(aim.t.dtype))
     return {f"{prefix}_trans": l_t, f"{prefix}_rot": l_q}

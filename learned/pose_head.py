@@ -12,6 +12,10 @@ behaviour is the official ``PlaneCameraHead`` (research/nopesac_official.md sect
    correspondences by two MLPs whose input is a fixed 50 columns wide.
 4. Fusion: Soft (score-weighted pose features), Avg, Min-Cost, Max-Score.
 
+Two switches give the paper's ablation tab:cam_AIM_warpPlane_ab (both on by default, the standard
+head; see ``PoseHead``): ``aim=False`` drops step 1 (no pose embedding: learned constant features,
+the initial pose as given), ``warp_planes=False`` feeds G the local planes of step 2 unwarped.
+
 Beyond the paper, ``scoring="set"`` replaces step 3's fixed-width MLPs by ``SetScorer``: a set
 function of the hypothesis' per-correspondence costs, invariant to their order and to padding.
 
@@ -35,7 +39,7 @@ from torch.nn import functional as F
 from planegeom.oneplane_ransac import FUSIONS
 
 from . import _checks
-from .geometry import geometry_rows, hypothesis_costs, normal_angle_and_offset, quat_wxyz_to_matrix
+from .geometry import geometry_rows, hypothesis_costs, local_geometry_rows, normal_angle_and_offset, quat_wxyz_to_matrix
 from .layers import MLP
 
 __all__ = ["FUSIONS", "NUM_QUERIES", "SCORINGS", "AimOutput", "PoseHeadOutput", "PoseHead", "SetScorer"]
@@ -50,11 +54,13 @@ SCORINGS = ("mlp50", "set")
 
 @dataclass(frozen=True, eq=False)
 class AimOutput:
-    """The AIM reconstruction of B initial poses (Habitat axes).
+    """The AIM reconstruction of B initial poses (Habitat axes): the pose the refinement starts from.
 
     q_used (B, 4): the input rotation flipped to w >= 0 (w = 0 is kept); q (B, 4), t (B, 3): the
     reconstruction q0 = normalise(LinearRot(ReLU(RotEnc(q_used)))), t0 = LinearTrans(ReLU(TransEnc(t +
-    1e-10))), not sign-canonicalised; feat_rot, feat_trans (B, 256): the features f_r0, f_t0.
+    1e-10))), not sign-canonicalised; feat_rot, feat_trans (B, pose_dim): the features f_r0, f_t0.
+    For a head with ``aim=False``: q = q_used and t the given translation, and the features are the
+    head's learned constants (``PoseHead.initial_feat_rot`` / ``initial_feat_trans``) for every pair.
     """
 
     q_used: torch.Tensor
@@ -150,6 +156,25 @@ class PoseHead(nn.Module):
     replace those four.
     ``learned.load_official_state_dict`` loads the official weights into it.
 
+    The ablation switches of the paper's tab:cam_AIM_warpPlane_ab (Sec. 6.3, "Arbitrary Initialization
+    Module" and "Plane Warping for Correspondence Embedding"); both True is the standard head:
+
+    * ``aim=False``: the initial pose is not embedded (no ``rot_enc`` / ``trans_enc``). The official
+      code then takes f_r0 / f_t0 from the image-based RIM (research/nopesac_official.md sections 2.2
+      and 3.1), which does not exist here (the initial pose comes with the problem, without image
+      features), so f_r0 / f_t0 are two learned vectors ``initial_feat_rot`` / ``initial_feat_trans``
+      (pose_dim each, zero at initialisation), the same for every pair: the embedding of an
+      initialiser that tells the refinement nothing about the pose, so that the initial pose reaches
+      the hypotheses only through G's planes warped by it (a learned constant rather than zeros, since
+      D_r / D_t's bias already absorbs a constant and only row 0's fusion feature gains from it). The
+      start pose is the initial pose as given (w >= 0), as the official non-AIM path starts from the
+      RIM pose itself: it warps G's input, is hypothesis 0 and the no-correspondence output. There is
+      no L_rec to train (``learned.losses.reconstruction_loss`` refuses such a head).
+    * ``warp_planes=False``: G reads each correspondence's local planes [n1, d1, n2, d2] (OpenCV, no
+      warp, no flip; ``learned.geometry.local_geometry_rows``) instead of view 1 warped by the start
+      pose, the official ``WARP_PLANE_IN_CAM_REF_ON = False`` branch (section 2.3). The hypotheses'
+      costs still warp by each hypothesis (Eq. (16)); only G's input changes.
+
     Train / eval mode follows the official forward / inference: in eval mode a pair with no
     correspondence returns the AIM pose and one with a single correspondence its hypothesis, whatever
     the fusion, and Avg includes the initial pose; in training mode scores are clamped to [0.01, 0.9]
@@ -157,15 +182,21 @@ class PoseHead(nn.Module):
     """
 
     def __init__(self, num_queries: int = NUM_QUERIES, *, pose_dim: int = 256, geo_dim: int = 1024,
-                 decoder_dim: int = 512, score_hidden: int = 128, score_dim: int = 64, scoring: str = "mlp50"):
+                 decoder_dim: int = 512, score_hidden: int = 128, score_dim: int = 64, scoring: str = "mlp50",
+                 aim: bool = True, warp_planes: bool = True):
         """Widths (official sizes by default; ``learned.configs`` builds reduced ones): pose_dim the pose
         features f_r, f_t (256); geo_dim G's and E_t's first part (1024); decoder_dim the hidden width of
         E_r, E_t's second part, D_r and D_t (512); score_hidden / score_dim the scoring MLPs' (128 / 64).
-        scoring: "mlp50" (the official fixed-width MLPs) or "set" (``SetScorer``, same widths)."""
+        scoring: "mlp50" (the official fixed-width MLPs) or "set" (``SetScorer``, same widths).
+        aim, warp_planes: the ablation switches (True, True: the paper's head; see the class docstring)."""
         super().__init__()
         if scoring not in SCORINGS:
             raise ValueError(f"scoring: expected one of {', '.join(SCORINGS)}, got {scoring!r}")
+        for name, v in (("aim", aim), ("warp_planes", warp_planes)):
+            if not isinstance(v, bool):
+                raise ValueError(f"{name}: expected True or False, got {v!r}")
         self.scoring = scoring
+        self.uses_aim, self.warp_planes = aim, warp_planes
         for name, v in (("num_queries", num_queries), ("pose_dim", pose_dim), ("geo_dim", geo_dim),
                         ("decoder_dim", decoder_dim), ("score_hidden", score_hidden), ("score_dim", score_dim)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -174,8 +205,12 @@ class PoseHead(nn.Module):
         P, G, D = pose_dim, geo_dim, decoder_dim
         self.linear_trans = nn.Linear(P, 3)
         self.linear_rot = nn.Linear(P, 4)
-        self.rot_enc = MLP(4, P, P, 6)
-        self.trans_enc = MLP(3, P, P, 6)
+        if aim:
+            self.rot_enc = MLP(4, P, P, 6)
+            self.trans_enc = MLP(3, P, P, 6)
+        else:
+            self.initial_feat_rot = nn.Parameter(torch.zeros(P))
+            self.initial_feat_trans = nn.Parameter(torch.zeros(P))
         self.g_in = MLP(8, G, G, 6)
         self.g_out = MLP(G, G, G, 3)
         self.e_r = MLP(G, D, P, 6)
@@ -198,12 +233,17 @@ class PoseHead(nn.Module):
         return F.normalize(self.linear_rot(feat_rot), dim=-1), self.linear_trans(feat_trans)
 
     def aim(self, q_init, t_init) -> AimOutput:
-        """AIM reconstruction of initial poses q_init (B, 4) unit (w, x, y, z) and t_init (B, 3) metres (Habitat)."""
+        """AIM reconstruction of initial poses q_init (B, 4) unit (w, x, y, z) and t_init (B, 3) metres (Habitat).
+
+        With ``aim=False``: the given pose (q flipped to w >= 0) with the learned constant features."""
         p = next(self.parameters())
         q = _checks.unit_quaternions(_checks.tensor(q_init, "q_init", trailing=(4,), ndim=2, dtype=p.dtype, device=p.device), "q_init")
         t = _checks.tensor(t_init, "t_init", trailing=(3,), ndim=2, dtype=p.dtype, device=p.device)
         _checks.same_batch(q_init=q, t_init=t)
         q_used = q * torch.where(q[:, :1] >= 0, 1.0, -1.0).to(q.dtype)
+        if not self.uses_aim:
+            B = q.shape[0]
+            return AimOutput(q_used, q_used, t, self.initial_feat_rot.expand(B, -1), self.initial_feat_trans.expand(B, -1))
         feat_rot = F.relu(self.rot_enc(q_used))
         feat_trans = F.relu(self.trans_enc(t + AIM_T_EPS))
         q0, t0 = self._decode(feat_rot, feat_trans)
@@ -258,7 +298,10 @@ class PoseHead(nn.Module):
         # One-plane hypotheses, on the valid rows only (row-major: pair, then correspondence).
         pair_of_row = torch.arange(B, device=device).repeat_interleave(m)
         q0, t0 = aim.q.detach(), aim.t.detach()  # the official forward detaches the warp's pose
-        rows, sig_rows = geometry_rows(p1[col_valid], p2[col_valid], quat_wxyz_to_matrix(q0)[pair_of_row], t0[pair_of_row])
+        if self.warp_planes:
+            rows, sig_rows = geometry_rows(p1[col_valid], p2[col_valid], quat_wxyz_to_matrix(q0)[pair_of_row], t0[pair_of_row])
+        else:
+            rows, sig_rows = local_geometry_rows(p1[col_valid], p2[col_valid])
         g = self.g_out(self.g_in(rows))
         e_r = self.e_r(g)
         e_t = self.e_t_out(self.e_t_in(torch.cat([g, e_r], dim=-1)))

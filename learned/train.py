@@ -12,6 +12,10 @@ draws exactly what an uninterrupted one would), and
   "regressed" (the given pose as hypothesis 0 and warp pose, with its AIM features: the RIM's role
   here), "reconstructed" (the AIM output)}, each with ``losses.refinement_loss``.
 
+A head without the AIM (``TrainConfig.aim = False``) has no L_rec and only the "regressed" runs (its
+start pose is the given one; the "reconstructed" runs are the official ``initRecCamRef*``, which start
+from the AIM); the random poses are still drawn, so its batches are those of the standard run.
+
 L_cam^init would train the RIM; there is none (the initial pose is given and has no parameters), so,
 as the official code drops losses without gradient, it is only logged (``init_trans``, ``init_rot``).
 Pairs without a correspondence in a run are left out of that run, and pairs with a view without
@@ -176,9 +180,10 @@ def training_terms(model: NopeSAC, batch: list[PreparedPair], config: TrainConfi
     with torch.no_grad():
         l_t, l_q = losses.pose_loss(q_init, t_init, q_gt, t_gt)
     terms["init_trans"], terms["init_rot"] = l_t, l_q
-    terms.update(losses.reconstruction_loss(head, q_init, t_init, "rec_init"))
-    q_rand, t_rand = losses.random_poses(config.random_pose_batch, rng, dtype=dtype)
-    terms.update(losses.reconstruction_loss(head, q_rand, t_rand, "rec_random"))
+    q_rand, t_rand = losses.random_poses(config.random_pose_batch, rng, dtype=dtype)  # drawn either way: same batches
+    if head.uses_aim:
+        terms.update(losses.reconstruction_loss(head, q_init, t_init, "rec_init"))
+        terms.update(losses.reconstruction_loss(head, q_rand, t_rand, "rec_random"))
 
     seen = [b for b, p in enumerate(batch) if len(p.planes1) and len(p.planes2)]  # a view without planes has no transport
     if seen:
@@ -189,13 +194,15 @@ def training_terms(model: NopeSAC, batch: list[PreparedPair], config: TrainConfi
     if refine:
         aim = head.aim(q_init, t_init)
         aim_given = AimOutput(aim.q_used, aim.q_used, t_init, aim.feat_rot, aim.feat_trans)
+        # without the AIM the start pose is the given one, so the two runs would be one run twice
+        starts = (("given", aim_given), ("rec", aim)) if head.uses_aim else (("given", aim_given),)
         for planes, weight in (("true", w_ref), ("det", w_pp)):
             keep = [b for b, p in enumerate(batch) if len(getattr(p, f"{planes}_p1"))]
             if not keep:
                 continue
             idx = torch.tensor(keep)
             r1, r2, m = _padded([getattr(batch[b], f"{planes}_p1") for b in keep], [getattr(batch[b], f"{planes}_p2") for b in keep], dtype)
-            for init, a in (("given", aim_given), ("rec", aim)):
+            for init, a in starts:
                 sub = AimOutput(a.q_used[idx], a.q[idx], a.t[idx], a.feat_rot[idx], a.feat_trans[idx])
                 out = head.refine(sub, r1, r2, m)
                 terms.update(losses.refinement_loss(out, q_gt[idx], t_gt[idx], weight, f"ref_{planes}_{init}_"))
