@@ -131,6 +131,10 @@ def run_method(name: str, items, *, slow_pairs: int = 5, options=(), keep_result
     if reason:  # e.g. a learned refiner without trained weights
         return MethodRun(name, None, empty, empty, empty, {}, f"unavailable: {reason}")
     refiner = cls(build_options(cls.Options, options))
+    serve = getattr(refiner, "unavailable_for", None)  # learned refiners: weights per dataset family
+    reasons = [serve(f) for f in sorted({it.problem.template_set for it in items})] if serve else []
+    if any(reasons):
+        return MethodRun(name, None, empty, empty, empty, {}, f"unavailable: {next(r for r in reasons if r)}")
     note = ""
     if cls.slow and slow_pairs < len(items):
         items = items[:slow_pairs]

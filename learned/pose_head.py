@@ -156,7 +156,7 @@ class PoseHead(nn.Module):
     replace those four.
     ``learned.load_official_state_dict`` loads the official weights into it.
 
-    The ablation switches of the paper's tab:cam_AIM_warpPlane_ab (Sec. 6.3, "Arbitrary Initialization
+    The ablation switches of the paper's tab:cam_AIM_warpPlane_ab (Sec. 5.7, "Arbitrary Initialization
     Module" and "Plane Warping for Correspondence Embedding"); both True is the standard head:
 
     * ``aim=False``: the initial pose is not embedded (no ``rot_enc`` / ``trans_enc``). The official

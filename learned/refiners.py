@@ -10,6 +10,14 @@ The returned inliers are the official post-filter's verdict under the final pose
 scoring is permutation invariant over the planes (``PoseHead(scoring="set")``, config ``small-pi``);
 its shipped weights are ``PI_WEIGHTS`` (``learned/weights/nopesac-pi-<family>.pt``).
 
+``nopesac-noaim`` and ``nopesac-nowarp`` are the paper's ablation tab:cam_AIM_warpPlane_ab (rows
+"Warp Plane" and "AIM"): Soft fusion with a head trained without the AIM (``PoseHead(aim=False)``,
+config ``small-noaim``) or without the plane warping (``warp_planes=False``, ``small-nowarp``); their
+shipped weights are ``NOAIM_WEIGHTS`` / ``NOWARP_WEIGHTS`` (``learned/weights/nopesac-noaim-<family>.pt``,
+``nopesac-nowarp-<family>.pt``). Own refiners rather than ``nopesac-soft`` with ``weights=``: they
+pick the file of each problem's family, refuse a file whose head lacks their switch, and say which
+family has no ablated weights (``unavailable_for``) instead of running another head.
+
 Frames: ``PairProblem`` is OpenCV (``cam2_from_cam1``, unit normals and offsets); the head works in
 the official Habitat axes with n*d planes. Both directions go through ``planegeom.adapters``, once
 per batch.
@@ -39,12 +47,20 @@ from .geometry import post_filter
 from .pose_head import NUM_QUERIES
 
 __all__ = ["NopeSACOptions", "NopeSACRefiner", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
-           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner", "NopeSACPiRefiner", "PI_WEIGHTS"]
+           "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner", "NopeSACPiRefiner",
+           "NopeSACNoAimRefiner", "NopeSACNoWarpRefiner", "PI_WEIGHTS", "NOAIM_WEIGHTS", "NOWARP_WEIGHTS"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 #: the shipped weights of ``nopesac-pi`` (permutation-invariant scoring, ``small-pi`` config), per family
-PI_WEIGHTS = {family: Path(SHIPPED_WEIGHTS[family]).parent / f"nopesac-pi-{family}.pt" for family in SHIPPED_WEIGHTS}
+def _weights_named(kind: str) -> dict:
+    return {family: Path(SHIPPED_WEIGHTS[family]).parent / f"nopesac-{kind}-{family}.pt" for family in SHIPPED_WEIGHTS}
+
+
+PI_WEIGHTS = _weights_named("pi")
+#: the shipped weights of ``nopesac-noaim`` (``small-noaim``) and ``nopesac-nowarp`` (``small-nowarp``), per family
+NOAIM_WEIGHTS = _weights_named("noaim")
+NOWARP_WEIGHTS = _weights_named("nowarp")
 
 
 @dataclass(frozen=True)
@@ -94,6 +110,8 @@ class NopeSACRefiner(Refiner):
     fusion = "soft"
     #: the ``PoseHead.scoring`` the weights must have (None: any)
     scoring = None
+    #: the ``PoseHead`` switches the weights must have: (uses_aim, warp_planes), None: any
+    switches = None
 
     @classmethod
     def shipped_weights(cls) -> dict:
@@ -106,6 +124,15 @@ class NopeSACRefiner(Refiner):
         if any(path.is_file() for path in shipped.values()):
             return None
         return f"no trained weights shipped yet (expected at {', '.join(map(str, shipped.values()))})"
+
+    def unavailable_for(self, family: str) -> str | None:
+        """Why problems of ``family`` cannot be refined with these options (no weights for it), or None."""
+        if self.options.weights is not None:
+            return None
+        path = self.shipped_weights().get(family)
+        if path is None or not path.is_file():
+            return f"no trained {self.name} weights for {family!r} problems (expected at {path})"
+        return None
 
     def __init__(self, options=None):
         super().__init__(options)
@@ -127,6 +154,9 @@ class NopeSACRefiner(Refiner):
         if self.scoring is not None and head.scoring != self.scoring:
             raise ValueError(f"weights: {path} holds a head with {head.scoring!r} hypothesis scoring; "
                              f"{self.name} needs {self.scoring!r} (a small-pi training run)")
+        if self.switches is not None and (head.uses_aim, head.warp_planes) != self.switches:
+            raise ValueError(f"weights: {path} holds a head with aim={head.uses_aim}, warp_planes={head.warp_planes}; "
+                             f"{self.name} needs aim={self.switches[0]}, warp_planes={self.switches[1]}")
         return head.to(device=o.device, dtype=_DTYPES[o.dtype]).eval()
 
     def _head_for(self, family: str):
@@ -236,3 +266,33 @@ class NopeSACPiRefiner(NopeSACRefiner):
     @classmethod
     def shipped_weights(cls) -> dict:
         return PI_WEIGHTS
+
+
+@register
+class NopeSACNoAimRefiner(NopeSACRefiner):
+    """NOPE-SAC without the AIM (the paper's "Warp Plane" row of tab:cam_AIM_warpPlane_ab): a ``small-noaim``
+    head (``PoseHead(aim=False)``: learned constant start features, the initial pose as given), Soft
+    fusion; weights ``NOAIM_WEIGHTS[problem.template_set]``."""
+
+    name = "nopesac-noaim"
+    fusion = "soft"
+    switches = (False, True)
+
+    @classmethod
+    def shipped_weights(cls) -> dict:
+        return NOAIM_WEIGHTS
+
+
+@register
+class NopeSACNoWarpRefiner(NopeSACRefiner):
+    """NOPE-SAC without the plane warping (the paper's "AIM" row of tab:cam_AIM_warpPlane_ab): a
+    ``small-nowarp`` head (``PoseHead(warp_planes=False)``: G reads the local planes), Soft fusion;
+    weights ``NOWARP_WEIGHTS[problem.template_set]``."""
+
+    name = "nopesac-nowarp"
+    fusion = "soft"
+    switches = (True, False)
+
+    @classmethod
+    def shipped_weights(cls) -> dict:
+        return NOWARP_WEIGHTS

@@ -111,6 +111,19 @@ def _cam_pose_ab(f: str) -> Protocol:
                          "precision; learned fusions beside the analytic ones")
 
 
+def _cam_aim_warp_ab(f: str) -> Protocol:
+    data = SetSpec(f"{f}-realistic")
+    rows = (Row(None, "initial", data, label="initial (the given start pose)"),
+            Row("AIM", "nopesac-nowarp", data, label="nopesac-nowarp (AIM, no plane warping)"),
+            Row("Warp Plane", "nopesac-noaim", data, label="nopesac-noaim (plane warping, no AIM)"),
+            Row("AIM + Warp Plane", "nopesac-soft", data, label="nopesac-soft (AIM and plane warping)"))
+    return Protocol("cam_AIM_warpPlane_ab", "pose", rows,
+                    note="three small heads trained alike on the synthetic streams, Soft fusion; without warping G "
+                         "reads the local planes (the official switch), but without the AIM the paper embeds the "
+                         "initial pose with its image-based RIM, which does not exist here, so the head gets a "
+                         "learned constant embedding and sees the initial pose only through the warped planes")
+
+
 def _traditional(f: str) -> Protocol:
     data = SetSpec(f"{f}-realistic", rgb=True)
     rows = (Row("Initial Pose", "initial", data), Row("Nume-Ref-I", "nume-ref-1", data),
@@ -187,8 +200,6 @@ NOT_REPRODUCED = {
                    "switches (SinkhornMatcher.use_appearance / use_geometry) cover part of it",
     "AIM_with_keypointPose": "needs SuperGlue / LoFTR poses, which are not reimplemented",
     "cam_pose_sun3d_full": "SUN3D real image pairs; there is no synthetic SUN3D family",
-    "cam_AIM_warpPlane_ab": "needs heads trained with AIM or plane warping switched off; learned.PoseHead has no such "
-                            "switches yet",
 }
 
 #: The pose-related tables, in the paper's order.
@@ -199,7 +210,7 @@ TABLES = POSE_TABLES + tuple(k for k in NOT_REPRODUCED if k not in POSE_TABLES)
 
 def protocol(table: str, family: str, paper_tables: dict) -> Protocol:
     """The reproduction of ``table`` for ``family`` ("mp3d" or "scannet")."""
-    builders = {"plane_noise_ab": _plane_noise_ab, "cam_pose_ab": _cam_pose_ab,
+    builders = {"plane_noise_ab": _plane_noise_ab, "cam_pose_ab": _cam_pose_ab, "cam_AIM_warpPlane_ab": _cam_aim_warp_ab,
                 "cam_pose_ab_traditional": _traditional, "cam_pose": _cam_pose, "cam_pose_detail": _cam_pose_detail,
                 "matching_compare": _matching_compare, "model_size": _model_size, "3DPlane": _threeD_plane}
     if table == "outlier_ab":
