@@ -31,6 +31,18 @@ def test_every_table_has_a_protocol_naming_registered_refiners(family):
         protocol("nope", family, paper_tables())
 
 
+@pytest.mark.parametrize("family", ["mp3d", "scannet"])
+def test_the_aim_and_warping_ablation_runs_the_ablated_heads(family):
+    from bench.reproduce import NOT_REPRODUCED
+
+    p = protocol("cam_AIM_warpPlane_ab", family, paper_tables())
+    assert "cam_AIM_warpPlane_ab" not in NOT_REPRODUCED and p.measure == "pose" and not p.reason
+    rows = {r.paper_row: r for r in p.rows}
+    assert {k: rows[k].method for k in ("AIM", "Warp Plane", "AIM + Warp Plane")} == {
+        "AIM": "nopesac-nowarp", "Warp Plane": "nopesac-noaim", "AIM + Warp Plane": "nopesac-soft"}
+    assert {r.data.preset for r in p.rows} == {f"{family}-realistic"}
+
+
 def test_options_are_parsed_and_checked_before_anything_runs():
     assert parse_options(["oneplane-soft.temperature=0.5", "oneplane-soft.rot_scale=0.3", "ransac-3pl.offset_threshold_m=1"]) == (
         ("oneplane-soft", (("rot_scale", 0.3), ("temperature", 0.5))), ("ransac-3pl", (("offset_threshold_m", 1.0),)))

@@ -63,6 +63,23 @@ def test_small_smoke_run_checkpoint_and_exact_resume(data, tmp_path):
     assert [r["iteration"] for r in lines if "loss" in r] == [1, 2, 3]
 
 
+@pytest.mark.parametrize("name", ["small-noaim", "small-nowarp"])
+def test_ablated_configs_train_resume_exactly_and_save_their_switches(name, data, tmp_path):
+    config = _smoke(name)
+    straight = train(config, "mp3d-like", tmp_path / "a", data=data, progress=False)
+    logged = [row for row in straight.metrics if "loss" in row]
+    assert all(torch.isfinite(torch.tensor(row["loss"])) for row in logged)
+    # without the AIM: no L_rec, and only the runs from the given start pose
+    assert ("rec_random_trans" in logged[0]) == config.aim and "ref_true_given_soft_trans" in logged[1]
+    assert ("ref_true_rec_soft_trans" in logged[1]) == config.aim
+    train(config, "mp3d-like", tmp_path / "b", data=data, max_iterations=2, progress=False)
+    resumed = train(config, "mp3d-like", tmp_path / "b", data=data, resume=True, progress=False)
+    for k, v in straight.model.state_dict().items():
+        assert torch.equal(resumed.model.state_dict()[k], v), k
+    head = learned.load_weights(tmp_path / "a" / "weights.pt").pose_head
+    assert (head.uses_aim, head.warp_planes) == (config.aim, config.warp_planes)
+
+
 def test_paper_smoke_run_checkpoint_and_resume(data, tmp_path):
     """The official widths: 2 iterations, a checkpoint, a resumed third (checkpoints only at the stops:
     one holds about 350 MB with the AdamW moments)."""
