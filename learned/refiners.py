@@ -268,31 +268,22 @@ class NopeSACPiRefiner(NopeSACRefiner):
         return PI_WEIGHTS
 
 
-@register
-class NopeSACNoAimRefiner(NopeSACRefiner):
+def _ablated(cls_name: str, name: str, switches: tuple, weights: dict, doc: str):
+    """A registered Soft-fusion refiner whose head must have ``switches`` (uses_aim, warp_planes), weights ``weights``."""
+    cls = type(cls_name, (NopeSACRefiner,), {
+        "name": name, "fusion": "soft", "switches": switches, "__module__": __name__, "__doc__": doc,
+        "shipped_weights": classmethod(lambda cls: weights),
+    })
+    return register(cls)
+
+
+NopeSACNoAimRefiner = _ablated(
+    "NopeSACNoAimRefiner", "nopesac-noaim", (False, True), NOAIM_WEIGHTS,
     """NOPE-SAC without the AIM (the paper's "Warp Plane" row of tab:cam_AIM_warpPlane_ab): a ``small-noaim``
     head (``PoseHead(aim=False)``: learned constant start features, the initial pose as given), Soft
-    fusion; weights ``NOAIM_WEIGHTS[problem.template_set]``."""
-
-    name = "nopesac-noaim"
-    fusion = "soft"
-    switches = (False, True)
-
-    @classmethod
-    def shipped_weights(cls) -> dict:
-        return NOAIM_WEIGHTS
-
-
-@register
-class NopeSACNoWarpRefiner(NopeSACRefiner):
+    fusion; weights ``NOAIM_WEIGHTS[problem.template_set]``.""")
+NopeSACNoWarpRefiner = _ablated(
+    "NopeSACNoWarpRefiner", "nopesac-nowarp", (True, False), NOWARP_WEIGHTS,
     """NOPE-SAC without the plane warping (the paper's "AIM" row of tab:cam_AIM_warpPlane_ab): a
     ``small-nowarp`` head (``PoseHead(warp_planes=False)``: G reads the local planes), Soft fusion;
-    weights ``NOWARP_WEIGHTS[problem.template_set]``."""
-
-    name = "nopesac-nowarp"
-    fusion = "soft"
-    switches = (True, False)
-
-    @classmethod
-    def shipped_weights(cls) -> dict:
-        return NOWARP_WEIGHTS
+    weights ``NOWARP_WEIGHTS[problem.template_set]``.""")

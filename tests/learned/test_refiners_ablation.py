@@ -72,11 +72,14 @@ def test_a_head_without_the_switch_is_refused(name, ablated_files):
 
 
 def test_a_family_without_ablated_weights_is_reported(monkeypatch, tmp_path, ablated_files, problems):
-    monkeypatch.setattr(lr, "NOAIM_WEIGHTS", {"mp3d": tmp_path / "a.pt", "scannet": tmp_path / "b.pt"})
+    cls = refiners.refiner_class("nopesac-noaim")
+    assert cls.shipped_weights() is lr.NOAIM_WEIGHTS and refiners.refiner_class("nopesac-nowarp").shipped_weights() is lr.NOWARP_WEIGHTS
+    monkeypatch.setattr(cls, "shipped_weights", classmethod(lambda c: {"mp3d": tmp_path / "a.pt", "scannet": tmp_path / "b.pt"}))
     assert "no trained weights shipped yet" in refiners.refiner_class("nopesac-noaim").unavailable()
     with pytest.raises(ValueError, match="weights: no trained weights shipped yet"):
         refiners.get("nopesac-noaim")
-    monkeypatch.setattr(lr, "NOAIM_WEIGHTS", {"mp3d": Path(ablated_files["nopesac-noaim"]), "scannet": tmp_path / "b.pt"})
+    shipped = {"mp3d": Path(ablated_files["nopesac-noaim"]), "scannet": tmp_path / "b.pt"}
+    monkeypatch.setattr(cls, "shipped_weights", classmethod(lambda c: shipped))
     refiner = refiners.get("nopesac-noaim")
     assert refiner.unavailable_for("mp3d") is None
     assert "no trained nopesac-noaim weights for 'scannet' problems" in refiner.unavailable_for("scannet")
