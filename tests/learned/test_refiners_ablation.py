@@ -87,8 +87,8 @@ def test_a_family_without_ablated_weights_is_reported(monkeypatch, tmp_path, abl
     cases = [Case(dataclasses.replace(p, template_set="scannet"), p.initial) for p in problems[:2]]
     run = run_method("nopesac-noaim", cases)
     assert run.summary is None and run.note.startswith("unavailable: no trained nopesac-noaim weights for 'scannet'")
-    with pytest.raises(ValueError, match="no trained NOPE-SAC weights are shipped for 'scannet'"):
-        refiner.refine(cases[0].problem)
+    result = refiner.refine(cases[0].problem)  # a problem of a family without weights keeps its initial pose
+    assert result.status == "no-weights" and result.pose == cases[0].problem.initial
 
 
 @pytest.mark.parametrize("name", ABLATED)
