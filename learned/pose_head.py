@@ -59,8 +59,8 @@ class AimOutput:
     q_used (B, 4): the input rotation flipped to w >= 0 (w = 0 is kept); q (B, 4), t (B, 3): the
     reconstruction q0 = normalise(LinearRot(ReLU(RotEnc(q_used)))), t0 = LinearTrans(ReLU(TransEnc(t +
     1e-10))), not sign-canonicalised; feat_rot, feat_trans (B, pose_dim): the features f_r0, f_t0.
-    For a head with ``aim=False``: q = q_used and t the given translation, and the features are the
-    head's learned constants (``PoseHead.initial_feat_rot`` / ``initial_feat_trans``) for every pair.
+    For a head with ``aim=False``: q = q_used and t the given translation, and the features are linear
+    in them (``PoseHead.rot_embed`` / ``trans_embed``), with no reconstruction.
     """
 
     q_used: torch.Tensor
@@ -159,17 +159,18 @@ class PoseHead(nn.Module):
     The ablation switches of the paper's tab:cam_AIM_warpPlane_ab (Sec. 5.7, "Arbitrary Initialization
     Module" and "Plane Warping for Correspondence Embedding"); both True is the standard head:
 
-    * ``aim=False``: the initial pose is not embedded (no ``rot_enc`` / ``trans_enc``). The official
-      code then takes f_r0 / f_t0 from the image-based RIM (research/nopesac_official.md sections 2.2
-      and 3.1), which does not exist here (the initial pose comes with the problem, without image
-      features), so f_r0 / f_t0 are two learned vectors ``initial_feat_rot`` / ``initial_feat_trans``
-      (pose_dim each, zero at initialisation), the same for every pair: the embedding of an
-      initialiser that tells the refinement nothing about the pose, so that the initial pose reaches
-      the hypotheses only through G's planes warped by it (a learned constant rather than zeros, since
-      D_r / D_t's bias already absorbs a constant and only row 0's fusion feature gains from it). The
-      start pose is the initial pose as given (w >= 0), as the official non-AIM path starts from the
-      RIM pose itself: it warps G's input, is hypothesis 0 and the no-correspondence output. There is
-      no L_rec to train (``learned.losses.reconstruction_loss`` refuses such a head).
+    * ``aim=False``: the initial pose is not embedded by the AIM (no ``rot_enc`` / ``trans_enc``). The
+      official code then takes f_r0 / f_t0 from the image-based RIM (research/nopesac_official.md
+      sections 2.2 and 3.1): the features its own initial pose is decoded from by linear layers, so they
+      carry that pose linearly. There is no RIM here (the initial pose comes with the problem, without
+      image features), so its stand-in is one learned linear map per part, ``rot_embed`` (4 -> pose_dim)
+      and ``trans_embed`` (3 -> pose_dim), of the given pose: the ablation keeps the pose information and
+      drops the AIM's deep encoder and its reconstruction. (Constant features would leave the head no way
+      to regress an absolute pose: one warped plane pair fixes only the residual, not the start; such a
+      head stayed at 87° through its first stage.) The start pose is the initial pose as given (w >= 0),
+      as the official non-AIM path starts from the RIM pose itself: it warps G's input, is hypothesis 0
+      and the no-correspondence output. There is no L_rec to train
+      (``learned.losses.reconstruction_loss`` refuses such a head).
     * ``warp_planes=False``: G reads each correspondence's local planes [n1, d1, n2, d2] (OpenCV, no
       warp, no flip; ``learned.geometry.local_geometry_rows``) instead of view 1 warped by the start
       pose, the official ``WARP_PLANE_IN_CAM_REF_ON = False`` branch (section 2.3). The hypotheses'
@@ -209,8 +210,8 @@ class PoseHead(nn.Module):
             self.rot_enc = MLP(4, P, P, 6)
             self.trans_enc = MLP(3, P, P, 6)
         else:
-            self.initial_feat_rot = nn.Parameter(torch.zeros(P))
-            self.initial_feat_trans = nn.Parameter(torch.zeros(P))
+            self.rot_embed = nn.Linear(4, P)
+            self.trans_embed = nn.Linear(3, P)
         self.g_in = MLP(8, G, G, 6)
         self.g_out = MLP(G, G, G, 3)
         self.e_r = MLP(G, D, P, 6)
@@ -235,15 +236,14 @@ class PoseHead(nn.Module):
     def aim(self, q_init, t_init) -> AimOutput:
         """AIM reconstruction of initial poses q_init (B, 4) unit (w, x, y, z) and t_init (B, 3) metres (Habitat).
 
-        With ``aim=False``: the given pose (q flipped to w >= 0) with the learned constant features."""
+        With ``aim=False``: the given pose (q flipped to w >= 0) with features linear in it."""
         p = next(self.parameters())
         q = _checks.unit_quaternions(_checks.tensor(q_init, "q_init", trailing=(4,), ndim=2, dtype=p.dtype, device=p.device), "q_init")
         t = _checks.tensor(t_init, "t_init", trailing=(3,), ndim=2, dtype=p.dtype, device=p.device)
         _checks.same_batch(q_init=q, t_init=t)
         q_used = q * torch.where(q[:, :1] >= 0, 1.0, -1.0).to(q.dtype)
         if not self.uses_aim:
-            B = q.shape[0]
-            return AimOutput(q_used, q_used, t, self.initial_feat_rot.expand(B, -1), self.initial_feat_trans.expand(B, -1))
+            return AimOutput(q_used, q_used, t, self.rot_embed(q_used), self.trans_embed(t))
         feat_rot = F.relu(self.rot_enc(q_used))
         feat_trans = F.relu(self.trans_enc(t + AIM_T_EPS))
         q0, t0 = self._decode(feat_rot, feat_trans)

@@ -310,7 +310,7 @@ def _ablated(cls_name: str, name: str, switches: tuple, weights: dict, doc: str)
 NopeSACNoAimRefiner = _ablated(
     "NopeSACNoAimRefiner", "nopesac-noaim", (False, True), NOAIM_WEIGHTS,
     """NOPE-SAC without the AIM (the paper's "Warp Plane" row of tab:cam_AIM_warpPlane_ab): a ``small-noaim``
-    head (``PoseHead(aim=False)``: learned constant start features, the initial pose as given), Soft
+    head (``PoseHead(aim=False)``: start features linear in the initial pose, which is used as given), Soft
     fusion; weights ``NOAIM_WEIGHTS[problem.template_set]``.""")
 NopeSACNoWarpRefiner = _ablated(
     "NopeSACNoWarpRefiner", "nopesac-nowarp", (True, False), NOWARP_WEIGHTS,

@@ -120,8 +120,9 @@ def _cam_aim_warp_ab(f: str) -> Protocol:
     return Protocol("cam_AIM_warpPlane_ab", "pose", rows,
                     note="three small heads trained alike on the synthetic streams, Soft fusion; without warping G "
                          "reads the local planes (the official switch), but without the AIM the paper embeds the "
-                         "initial pose with its image-based RIM, which does not exist here, so the head gets a "
-                         "learned constant embedding and sees the initial pose only through the warped planes")
+                         "initial pose with the features of its image-based RIM, which does not exist here, so the "
+                         "head gets a learned linear embedding of the initial pose in place of the AIM's deep "
+                         "encoder and its reconstruction")
 
 
 def _traditional(f: str) -> Protocol:

@@ -42,7 +42,7 @@ def test_shapes_and_gradients_with_each_switch(aim, warp):
     if aim:
         loss = loss + losses.total(losses.reconstruction_loss(head, q, t, "rec"))
     loss.backward()
-    assert hasattr(head, "rot_enc") == aim and hasattr(head, "initial_feat_rot") == (not aim)
+    assert hasattr(head, "rot_enc") == aim and hasattr(head, "rot_embed") == (not aim)
     for name, p in head.named_parameters():
         assert p.grad is not None and bool(torch.isfinite(p.grad).all()), name
         if not name.endswith("score_out.bias"):  # a softmax is blind to a shift of all its logits
@@ -101,23 +101,26 @@ def test_the_warped_rows_are_the_local_rows_of_planes_warped_by_hand():
     assert bool((warped[:, 3] * torch.tensor(d_w) > 0).all())
 
 
-def test_without_the_aim_the_start_is_the_given_pose_with_constant_features():
+def test_without_the_aim_the_start_is_the_given_pose_with_linear_features():
     head = tiny_head(False, True).eval()
     q, t, p1, p2, m = random_inputs(14, [0, 3, 2])
     start = head.aim(-q, t)  # the sign is canonicalised to w >= 0, nothing else changes
     flip = torch.where(q[:, :1] >= 0, 1.0, -1.0).double()
     torch.testing.assert_close(start.q, q * flip, rtol=0, atol=0)
     torch.testing.assert_close(start.t, t, rtol=0, atol=0)
-    assert torch.equal(start.feat_rot, head.initial_feat_rot.expand(3, -1))
-    assert torch.equal(start.feat_trans, head.initial_feat_trans.expand(3, -1))
+    torch.testing.assert_close(start.feat_rot, head.rot_embed(q * flip), rtol=0, atol=0)
+    torch.testing.assert_close(start.feat_trans, head.trans_embed(t), rtol=0, atol=0)
     out = head(q, t, p1, p2, m)
     torch.testing.assert_close(out.hyp_q[:, 0], q * flip, rtol=0, atol=0)  # hypothesis 0 is the initial pose
     q0, t0 = out.poses["soft"]
     torch.testing.assert_close(q0[0], (q * flip)[0], rtol=0, atol=0)  # no correspondence: the initial pose
     torch.testing.assert_close(t0[0], t[0], rtol=0, atol=0)
-    # the features do not depend on the pose: another initial pose changes only what the warp feeds G
-    other = head.aim(torch.nn.functional.normalize(q + 1.0, dim=-1), t - 2.0)
-    assert torch.equal(other.feat_rot, start.feat_rot)
+    # the features carry the pose (as the RIM's do), affinely: the difference of two is W times theirs
+    q2, t2 = torch.nn.functional.normalize(q.abs() + 1.0, dim=-1), t - 2.0
+    other = head.aim(q2, t2)
+    torch.testing.assert_close(other.feat_rot - start.feat_rot, (q2 - q * flip) @ head.rot_embed.weight.T)
+    torch.testing.assert_close(other.feat_trans - start.feat_trans, (t2 - t) @ head.trans_embed.weight.T)
+    assert not torch.equal(other.feat_rot, start.feat_rot)
     with pytest.raises(ValueError, match="aim=False"):
         losses.reconstruction_loss(head, q, t, "rec")
 
