@@ -165,12 +165,12 @@ class PoseHead(nn.Module):
       carry that pose linearly. There is no RIM here (the initial pose comes with the problem, without
       image features), so its stand-in is one learned linear map per part, ``rot_embed`` (4 -> pose_dim)
       and ``trans_embed`` (3 -> pose_dim), of the given pose: the ablation keeps the pose information and
-      drops the AIM's deep encoder and its reconstruction. (Constant features would leave the head no way
-      to regress an absolute pose: one warped plane pair fixes only the residual, not the start; such a
-      head stayed at 87° through its first stage.) The start pose is the initial pose as given (w >= 0),
-      as the official non-AIM path starts from the RIM pose itself: it warps G's input, is hypothesis 0
-      and the no-correspondence output. There is no L_rec to train
-      (``learned.losses.reconstruction_loss`` refuses such a head).
+      drops the AIM's deep encoder and its reconstruction. (With constant features the head has no way
+      to regress an absolute pose, as one warped plane pair fixes only the residual of the start pose;
+      trained so, it ended at 22.4° Soft rotation against 11.3° initial; learned/weights/README.md.)
+      The start pose is the initial pose as given (w >= 0), as the official non-AIM path starts from
+      the RIM pose itself: it warps G's input, is hypothesis 0 and the no-correspondence output. There
+      is no L_rec to train (``learned.losses.reconstruction_loss`` refuses such a head).
     * ``warp_planes=False``: G reads each correspondence's local planes [n1, d1, n2, d2] (OpenCV, no
       warp, no flip; ``learned.geometry.local_geometry_rows``) instead of view 1 warped by the start
       pose, the official ``WARP_PLANE_IN_CAM_REF_ON = False`` branch (section 2.3). The hypotheses'
