@@ -64,9 +64,12 @@ def write_record(path, rec: dict) -> None:
 
 
 def load_records(directory=RESULTS_DIR) -> list[dict]:
-    """The records in ``directory`` (one per benchmark), sorted by benchmark name."""
+    """The records in ``directory`` (one per benchmark), sorted by benchmark name; the ``baseline-*.json``
+    files beside them are ``reproduce --check`` baselines, not records, and are left out."""
     out = []
     for p in sorted(Path(directory).glob("*.json")):
+        if p.name.startswith("baseline-"):
+            continue
         rec = json.loads(p.read_text())
         if not isinstance(rec, dict) or "benchmark" not in rec or "headline" not in rec:
             raise ValueError(f"results: {p} is not a benchmark record (no 'benchmark' / 'headline')")

@@ -52,6 +52,15 @@ def test_the_committed_results_render():
     assert render_results(records).startswith("# Benchmark results")
 
 
+def test_reproduce_baselines_beside_the_records_are_not_records(tmp_path):
+    write_record(tmp_path / "microbench.json", record("microbench", "planegeom microbench", {"pairs/s": "1"}, {}))
+    (tmp_path / "baseline-main-mp3d.json").write_text(json.dumps({"format": 1, "values": {}}))
+    assert [r["benchmark"] for r in load_records(tmp_path)] == ["microbench"]
+    (tmp_path / "stray.json").write_text("[]")
+    with pytest.raises(ValueError, match="stray.json is not a benchmark record"):
+        load_records(tmp_path)
+
+
 def test_the_main_jobs_record_fills_the_readme_block(tmp_path):
     from bench.results import BLOCK, update_readme_block
 
