@@ -26,8 +26,8 @@ The negative log-posterior at a level s is
     F(R, t; s) = -sum_j log[(1 - eps) N_j(e_j, f_j; s) + eps U] + rho_r(omega) + rho_t(tau),
 
 ``plane_map_objective``. ``plane_map`` minimises it from several starts: the initial pose, the closed
-form ``relpose_closed_form``, the one-plane hypothesis ``analytic_hypotheses`` of each correspondence
-and the closed form of each pair among the first ``PAIR_START_LIMIT`` correspondences. A start whose
+form ``relpose_closed_form``, the one-plane hypothesis ``analytic_hypotheses`` of each of the first
+``ONE_PLANE_START_LIMIT`` correspondences (all of them in practice) and the closed form of each pair among the first ``PAIR_START_LIMIT`` correspondences. A start whose
 other correspondences agree with it to a level of at most ``CONSENSUS_LEVEL`` (the median of their
 residuals; a consensus, e.g. exact planes among wrong matches) begins at that level, the others at
 ``level_start``; two-plane starts take part only with such a consensus. The initial pose, the closed
@@ -64,7 +64,8 @@ from .solvers.translation import relpose_translation_from_offsets
 from .solvers.upright import nearest_rotation_about_axis, relpose_rotation_about_axis, upright_axis, upright_hypotheses
 
 __all__ = ["PlaneMapOptions", "PlaneMapResult", "plane_map", "plane_map_objective", "START_INITIAL",
-           "START_CLOSED_FORM", "START_ONE_PLANE", "START_TWO_PLANES", "PAIR_START_LIMIT", "CONSENSUS_LEVEL"]
+           "START_CLOSED_FORM", "START_ONE_PLANE", "START_TWO_PLANES", "PAIR_START_LIMIT",
+           "ONE_PLANE_START_LIMIT", "CONSENSUS_LEVEL"]
 
 _LOG_4PI = float(np.log(4.0 * np.pi))
 
@@ -494,6 +495,11 @@ def _refine_starts(P: _Pairs, chart, x, t, s, o: PlaneMapOptions, k: _Constants)
 #: 10 took 25 % longer per pair, on training sets where these starts hardly ever take part).
 PAIR_START_LIMIT = 6
 
+#: One-plane starts are made from a pair's first this many correspondences: every start is screened
+#: against every correspondence, so without a bound time and memory grow with M^2 (14 GB at M = 10^4).
+#: 64 is above any pair of the presets and the learned heads' 50, where every correspondence gives one.
+ONE_PLANE_START_LIMIT = 64
+
 #: A start whose other correspondences agree with it to this level or better begins at that level, and
 #: two-plane starts take part only then. 0.3: on the training sets, two-plane starts admitted at any
 #: level cost 0.2-0.4° of rotation median at the noisier levels (MP3D (0.3 m, 15°): 10.50° against
@@ -506,10 +512,11 @@ START_INITIAL, START_CLOSED_FORM, START_ONE_PLANE, START_TWO_PLANES = range(4)
 
 def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
     """Candidate starts (B, S): the initial pose, the closed form on all correspondences, the one-plane
-    hypothesis of each correspondence and the closed form of each pair of correspondences (upright
+    hypothesis of each of the first ONE_PLANE_START_LIMIT correspondences and the closed form of each pair of correspondences (upright
     versions with an axis); which are real (B, S), their kinds (S,) and the pairs' correspondences I, J."""
     B, M = valid.shape
     has = valid.any(axis=1)
+    Mo = min(M, ONE_PLANE_START_LIMIT)
     Mp = min(M, PAIR_START_LIMIT)
     I, J = np.triu_indices(Mp, 1)
     pick = lambda x: np.stack([x[:, I], x[:, J]], axis=2)                       # (B, P, 2, ...)
@@ -530,10 +537,10 @@ def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
         hR, ht = upright_hypotheses(a)(R_first, t0, n1, d1, n2, d2, valid)
         pR, _ = relpose_rotation_about_axis(p1, p2, a, R0=R0[:, None])
         pt = relpose_translation_from_offsets(p2, q1, q2, t0=t0[:, None]).t
-    Rs = np.concatenate([R_first[:, None], R_cf[:, None], np.asarray(hR), pR], axis=1)
-    ts = np.concatenate([t0[:, None], t_cf[:, None], np.asarray(ht), pt], axis=1)
-    real = np.concatenate([np.ones((B, 1), bool), has[:, None], valid, pv], axis=1)
-    kinds = np.repeat([START_INITIAL, START_CLOSED_FORM, START_ONE_PLANE, START_TWO_PLANES], [1, 1, M, len(I)])
+    Rs = np.concatenate([R_first[:, None], R_cf[:, None], np.asarray(hR)[:, :Mo], pR], axis=1)
+    ts = np.concatenate([t0[:, None], t_cf[:, None], np.asarray(ht)[:, :Mo], pt], axis=1)
+    real = np.concatenate([np.ones((B, 1), bool), has[:, None], valid[:, :Mo], pv], axis=1)
+    kinds = np.repeat([START_INITIAL, START_CLOSED_FORM, START_ONE_PLANE, START_TWO_PLANES], [1, 1, Mo, len(I)])
     # padding hypotheses may hold anything: make them the initial pose (never chosen)
     Rs = np.where(real[..., None, None], Rs, R_first[:, None])
     ts = np.where(real[..., None], ts, t0[:, None])
@@ -592,7 +599,8 @@ def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constan
     # take part only with such a consensus.
     M = P.M
     defining = np.zeros((M, S_all), bool)
-    defining[np.arange(M), 2 + np.arange(M)] = True
+    Mo = int(np.count_nonzero(kinds == START_ONE_PLANE))
+    defining[np.arange(Mo), 2 + np.arange(Mo)] = True
     pair = np.flatnonzero(kinds == START_TWO_PLANES)
     defining[I, pair] = defining[J, pair] = True
     own = _consensus_level(P, chart.matrices(x_all), tk, defining, k)

@@ -117,6 +117,24 @@ def test_recovers_exact_data():
         assert res.level < (0.01 if M >= 5 else 0.1) and np.all(res.inlier_prob > 0.99)
 
 
+def test_memory_grows_linearly_with_the_correspondences():
+    """Screening is starts x correspondences: beyond ONE_PLANE_START_LIMIT only the first correspondences
+    give one-plane starts, so the peak memory grows with M, not M^2, and exact data stay exact."""
+    import tracemalloc
+
+    rng = rng_of(8)
+    peaks = []
+    for M in (1000, 4000):
+        R, t, n1, d1, n2, d2 = exact_correspondences(rng, M)
+        R0, t0 = _turned(rng, R, 15.0), t + rng.normal(0, 0.5, 3)
+        tracemalloc.start()
+        res = plane_map(R0, t0, n1, d1, n2, d2)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        assert pg.rotation_error_deg(res.R, R) < 1e-5 and pg.translation_error_m(res.t, t) < 1e-5
+    assert peaks[1] < 6 * peaks[0], peaks  # linear: about 4 times; M^2: about 16
+
+
 def test_recovers_exact_data_among_wrong_matches():
     rng = rng_of(4)
     R, t, _, _, _, _ = exact_correspondences(rng, 1)
