@@ -119,8 +119,8 @@ def render_main_job(rec: dict) -> str:
     """The README's results block: the main job's tables (a ``reproduce`` record) with the command."""
     from .reproduce.report import markdown_tables
 
-    return (f"planegeom {rec['planegeom']} ({rec.get('commit') or 'no git'}), `{rec['command']}`; full tables in "
-            f"`results/reproduce/` when you run it:\n\n" + markdown_tables(rec["report"]))
+    return (f"`{rec['command']}` at {(rec.get('commit') or 'no git')[:7]} (full tables in `results/reproduce/`):\n\n"
+            + markdown_tables(rec["report"]))
 
 
 def replace_block(text: str, block: tuple[str, str], body: str, where: str = "readme") -> str:

@@ -179,15 +179,14 @@ def markdown_tables(payload: dict, extra_methods=()) -> str:
     for rec in payload["tables"]:
         if rec["reason"] or not any(c in rec["columns"] for c, _ in _MEDIANS):
             continue
-        lines += [f"`tab:{rec['table']}` ({cfg['family']}, {cfg['pairs']} pairs per set, seed {cfg['seed']}):", "",
-                  "| paper row | ours | set | paper t med (m) | ours | paper R med (°) | ours |", "|---|---|---|---|---|---|---|"]
-        for r in rec["rows"]:
-            if not (r["paper_row"] or r["method"] in extra_methods) or (not r["values"] and not r["paper"]):
-                continue
-            cells = []
-            for col, _ in _MEDIANS:
-                cells += [_fmt(r["paper"].get(col), col) if r["paper"] else "", _fmt(r["values"].get(col), col)]
-            ours = r["label"] if r["values"] else f"not reproduced ({r['note']})"
-            lines.append(f"| {r['paper_row'] or ''} | {ours} | {r['set'] or ''} | " + " | ".join(cells) + " |")
+        rows = [r for r in rec["rows"] if (r["paper_row"] or r["method"] in extra_methods) and (r["values"] or r["paper"])]
+        sets = ", ".join(dict.fromkeys(f"`{r['set']}`" for r in rows if r["set"]))
+        lines += [f"`tab:{rec['table']}` ({cfg['pairs']} pairs per set, seed {cfg['seed']}; {sets}):", "",
+                  "| paper row | ours | t med m, paper / ours | R med °, paper / ours |", "|---|---|---|---|"]
+        for r in rows:
+            cells = [f"{_fmt(r['paper'].get(col), col) if r['paper'] else '-'} / "
+                     f"{_fmt(r['values'].get(col), col) if r['values'] else '-'}" for col, _ in _MEDIANS]
+            ours = r["method"] if r["values"] else "not reproduced"
+            lines.append(f"| {r['paper_row'] or ''} | {ours} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines).rstrip()

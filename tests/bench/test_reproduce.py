@@ -98,7 +98,7 @@ def test_command_writes_results_and_keeps_stdout_for_tables(tmp_path, capsys):
     readme = tmp_path / "README.md"
     readme.write_text(f"x\n{BLOCK[0]}\n{BLOCK[1]}\n")
     block = update_readme_block(readme, json.loads((tmp_path / "reproduce.json").read_text()))
-    assert "`tab:plane_noise_ab`" in block and "| Initial Pose | initial | mp3d-like | 0.69 |" in block
+    assert "`tab:plane_noise_ab`" in block and "| Initial Pose | initial | 0.69 / " in block and "`mp3d-like`" in block
     assert "tab:MLPs" not in block        # a table not reproduced has no rows there
     assert cli.main(["reproduce", "nope", "--out", str(out)]) == 2
     assert cli.main(["reproduce", "--option", "closed-form.rank_tol=-1", "--out", str(out)]) == 2
