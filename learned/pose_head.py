@@ -13,8 +13,8 @@ behaviour is the official ``PlaneCameraHead`` (research/nopesac_official.md sect
 4. Fusion: Soft (score-weighted pose features), Avg, Min-Cost, Max-Score.
 
 Two switches give the paper's ablation tab:cam_AIM_warpPlane_ab (both on by default, the standard
-head; see ``PoseHead``): ``aim=False`` drops step 1 (no pose embedding: learned constant features,
-the initial pose as given), ``warp_planes=False`` feeds G the local planes of step 2 unwarped.
+head; see ``PoseHead``): ``aim=False`` replaces step 1 by a linear embedding of the initial pose, which is
+used as given; ``warp_planes=False`` feeds G the local planes of step 2 unwarped.
 
 Beyond the paper, ``scoring="set"`` replaces step 3's fixed-width MLPs by ``SetScorer``: a set
 function of the hypothesis' per-correspondence costs, invariant to their order and to padding.
