@@ -147,7 +147,7 @@ def _require_official_layout(model) -> None:
         raise ValueError(f"model: its pose head scores hypotheses with {model.pose_head.scoring!r}, which has no "
                          "official layout (only the faithful 'mlp50' scoring does)")
     if not model.pose_head.uses_aim:
-        raise ValueError("model: its pose head has no AIM (aim=False) but learned constant start features, which have "
+        raise ValueError("model: its pose head has no AIM (aim=False) but a linear start embedding, which has "
                          "no official layout")
 
 
