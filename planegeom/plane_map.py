@@ -518,6 +518,7 @@ def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
     has = valid.any(axis=1)
     Mo = min(M, ONE_PLANE_START_LIMIT)
     Mp = min(M, PAIR_START_LIMIT)
+    one = (n1[:, :Mo], d1[:, :Mo], n2[:, :Mo], d2[:, :Mo])                      # the one-plane starts' planes
     I, J = np.triu_indices(Mp, 1)
     pick = lambda x: np.stack([x[:, I], x[:, J]], axis=2)                       # (B, P, 2, ...)
     pv = valid[:, I] & valid[:, J]
@@ -526,7 +527,7 @@ def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
         R_first = R0
         R_cf = relpose_closed_form(n1, d1, n2, d2, valid=valid, R0=R0, t0=t0)
         R_cf, t_cf = R_cf.R, R_cf.t
-        hR, ht = analytic_hypotheses(R0, t0, n1, d1, n2, d2, valid)
+        hR, ht = analytic_hypotheses(R0, t0, *one, valid[:, :Mo])
         pf = relpose_closed_form(p1, q1, p2, q2, R0=R0[:, None], t0=t0[:, None])
         pR, pt = pf.R, pf.t
     else:
@@ -534,11 +535,11 @@ def _starts(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions):
         R_first = nearest_rotation_about_axis(R0, a)
         R_cf, _ = relpose_rotation_about_axis(n1, n2, a, valid=valid, R0=R0)
         t_cf = relpose_translation_from_offsets(n2, d1, d2, valid=valid, t0=t0).t
-        hR, ht = upright_hypotheses(a)(R_first, t0, n1, d1, n2, d2, valid)
+        hR, ht = upright_hypotheses(a)(R_first, t0, *one, valid[:, :Mo])
         pR, _ = relpose_rotation_about_axis(p1, p2, a, R0=R0[:, None])
         pt = relpose_translation_from_offsets(p2, q1, q2, t0=t0[:, None]).t
-    Rs = np.concatenate([R_first[:, None], R_cf[:, None], np.asarray(hR)[:, :Mo], pR], axis=1)
-    ts = np.concatenate([t0[:, None], t_cf[:, None], np.asarray(ht)[:, :Mo], pt], axis=1)
+    Rs = np.concatenate([R_first[:, None], R_cf[:, None], np.asarray(hR), pR], axis=1)
+    ts = np.concatenate([t0[:, None], t_cf[:, None], np.asarray(ht), pt], axis=1)
     real = np.concatenate([np.ones((B, 1), bool), has[:, None], valid[:, :Mo], pv], axis=1)
     kinds = np.repeat([START_INITIAL, START_CLOSED_FORM, START_ONE_PLANE, START_TWO_PLANES], [1, 1, Mo, len(I)])
     # padding hypotheses may hold anything: make them the initial pose (never chosen)
@@ -599,7 +600,7 @@ def _solve_bucket(R0, t0, n1, d1, n2, d2, valid, o: PlaneMapOptions, k: _Constan
     # take part only with such a consensus.
     M = P.M
     defining = np.zeros((M, S_all), bool)
-    Mo = int(np.count_nonzero(kinds == START_ONE_PLANE))
+    Mo = min(M, ONE_PLANE_START_LIMIT)
     defining[np.arange(Mo), 2 + np.arange(Mo)] = True
     pair = np.flatnonzero(kinds == START_TWO_PLANES)
     defining[I, pair] = defining[J, pair] = True
