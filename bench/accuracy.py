@@ -81,8 +81,8 @@ def _sets() -> dict[str, AccuracySet]:
 ACCURACY_SETS = _sets()
 
 #: The rows run by default: the chosen refiner, its upright variant and the best existing rows.
-DEFAULT_METHODS = ("plane-map", "plane-map-upright", "closed-form", "ransac-3pl", "oneplane-soft", "nume-ref-2",
-                   "nopesac-pi")
+DEFAULT_METHODS = ("nopesac-map", "nopesac-map-upright", "plane-map", "plane-map-upright", "closed-form", "ransac-3pl",
+                   "oneplane-soft", "nume-ref-2", "nopesac-pi")
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ class AccuracyConfig:
     pairs: int = 1000
     seed: int = 0
     methods: tuple[str, ...] = DEFAULT_METHODS
-    chosen: str = "plane-map"
+    chosen: str = "nopesac-map"
     cache_dir: str | None = "results/cache"
     workers: int = 2
 
@@ -106,10 +106,10 @@ class AccuracyConfig:
         for name in ("pairs", "workers"):
             pg.validate.integer(getattr(self, name), name, minimum=1)
         pg.validate.integer(self.seed, "seed", minimum=0)
-        if self.chosen not in self.methods:
-            raise ValueError(f"chosen: {self.chosen!r} is not among the methods {list(self.methods)}")
         for name in self.methods:
             pg.refiners.refiner_class(name)  # raises ValueError naming unknown refiners
+        if self.chosen not in self.methods:
+            raise ValueError(f"chosen: {self.chosen!r} is not among the methods {list(self.methods)}")
 
 
 def paper_plane_noise_rows() -> dict:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import planegeom
@@ -85,10 +86,16 @@ def _fuzz(args) -> int:
         torch.set_num_threads(args.threads)
     except ModuleNotFoundError:
         pass
+    if args.checkpoint:
+        from planegeom.files import check_output_path
+
+        check_output_path(args.checkpoint, "checkpoint", suffix=".json")
     report = run_fuzz(args.problems, args.slow_problems, args.methods, seed=args.seed, chunk_size=args.chunk,
-                      recheck_every=args.recheck_every, progress=not args.quiet)
+                      recheck_every=args.recheck_every, progress=not args.quiet, checkpoint=args.checkpoint)
     print(format_fuzz(report))
     _save_record(args, "fuzz", fuzz_headline(report), report)
+    if args.checkpoint:
+        os.unlink(args.checkpoint)   # the run is complete: its record (if asked for) is written
     return 0
 
 
@@ -140,10 +147,15 @@ def _mapbench(args) -> int:
     from .plane_map_throughput import format_plane_map_report, run_plane_map_throughput
 
     report = run_plane_map_throughput(pairs=args.pairs, planes=args.planes, repeats=args.repeats, seed=args.seed,
-                                      data=args.data)
+                                      data=args.data, nlopt_pairs=args.nlopt_pairs)
     print(format_plane_map_report(report))
-    _save_record(args, "mapbench", {f"{name} pairs/s (wall / CPU)": f"{r['pairs_per_s']:,.0f} / {r['cpu_pairs_per_s']:,.0f}"
-                                    for name, r in report["refiners"].items()}, report)
+    headline = {f"{name} pairs/s (wall / CPU)": f"{r['pairs_per_s']:,.0f} / {r['cpu_pairs_per_s']:,.0f}"
+                for name, r in report["refiners"].items()}
+    if report.get("nlopt"):
+        nl = report["nlopt"]
+        headline["nlopt LD_LBFGS per pair"] = (f"{nl['nlopt_pairs_per_s']:,.0f} pairs/s, F worse by > 1 on "
+                                               f"{100 * nl['nlopt_F_minus_plane_map_F']['share_worse_by_1']:.0f} %")
+    _save_record(args, "mapbench", headline, report)
     return 0
 
 
@@ -288,11 +300,23 @@ def _results(args) -> int:
 
 
 def _tune(args) -> int:
+    if args.plane_map and args.nopesac_map:
+        raise ValueError("nopesac_map: give --plane-map or --nopesac-map, not both")
+    if args.nopesac_map:
+        from .plane_map_tune import NOPESAC_MAP_DRAWS, run_nopesac_map_tune
+
+        draws = NOPESAC_MAP_DRAWS if args.draws is None else tuple(tuple(int(x) for x in d.split(":")) for d in args.draws)
+        chosen, score, _ = run_nopesac_map_tune(args.nopesac_map, draws, rounds=args.rounds or 2, workers=args.workers,
+                                                weights=args.weights)
+        print(f"nopesac-map priors for {args.nopesac_map} chosen on its training sets (score {score:.4f}):")
+        for name, value in chosen.items():
+            print(f"  {name} = {value:.4g}")
+        return 0
     if args.plane_map:
         from .plane_map_tune import DRAWS, run_plane_map_tune
 
         draws = DRAWS if args.draws is None else tuple(tuple(int(x) for x in d.split(":")) for d in args.draws)
-        chosen, score, _ = run_plane_map_tune(draws, rounds=args.rounds, workers=args.workers)
+        chosen, score, _ = run_plane_map_tune(draws, rounds=args.rounds or 3, workers=args.workers)
         print(f"plane-map options chosen on the training sets (score {score:.4f}):")
         for name, value in chosen.items():
             print(f"  {name} = {value:.4g}")
@@ -452,17 +476,23 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--methods", nargs="+", help="refiners to tune (default: all in bench.tune.GRIDS)")
     tu.add_argument("--plane-map", action="store_true",
                     help="choose plane-map's options instead (bench.plane_map_tune: ten training sets, coordinate descent)")
-    tu.add_argument("--draws", nargs="+", metavar="SEED:PAIRS", help="with --plane-map: pairs per training set and seed "
-                    "(default 1:2000 3:3000)")
-    tu.add_argument("--rounds", type=_positive_int, default=3, help="with --plane-map: coordinate-descent rounds")
-    tu.add_argument("--workers", type=_positive_int, default=1, help="with --plane-map: processes generating the sets")
+    tu.add_argument("--nopesac-map", choices=("mp3d", "scannet"), metavar="FAMILY",
+                    help="choose nopesac-map's MAP priors for this family instead (bench.plane_map_tune: the family's "
+                         "training sets, maximum likelihood then coordinate descent)")
+    tu.add_argument("--weights", help="with --nopesac-map: nopesac-pi weights file (default: the shipped one)")
+    tu.add_argument("--draws", nargs="+", metavar="SEED:PAIRS", help="with --plane-map / --nopesac-map: pairs per "
+                    "training set and seed (defaults 1:2000 3:3000 / 1:1500 3:1500)")
+    tu.add_argument("--rounds", type=_positive_int, default=None,
+                    help="with --plane-map / --nopesac-map: coordinate-descent rounds (defaults 3 / 2)")
+    tu.add_argument("--workers", type=_positive_int, default=1, help="with --plane-map / --nopesac-map: processes generating the sets")
     tu.set_defaults(func=_tune)
 
     tr = sub.add_parser("train", help="train NOPE-SAC (pose head and matcher) on a family's synthetic training streams")
     tr.add_argument("--preset", default="mp3d-like", help="the family (mp3d-like or scannet-like); training reads its "
                     "*-train and *-realistic-train streams, never the test set")
-    tr.add_argument("--config", choices=("small", "small-pi", "small-noaim", "small-nowarp", "paper"), default="small",
-                    help="learned.configs: reduced widths, the same with permutation-invariant scoring, without the AIM, "
+    tr.add_argument("--config", choices=("small", "small-pi", "medium-pi", "small-noaim", "small-nowarp", "paper"), default="small",
+                    help="learned.configs: reduced widths, the same with permutation-invariant scoring (and twice as wide, "
+                         "trained on four times the pairs), without the AIM, "
                          "without the plane warping (the paper's AIM / warping ablation), or the official sizes")
     tr.add_argument("--out", required=True, help="output directory (checkpoints, metrics.jsonl, cached pair sets)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
@@ -478,6 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--repeats", type=_positive_int, default=5)
     pb.add_argument("--seed", type=int, default=0)
     pb.add_argument("--data", help="time on the pairs of this set file instead of random pairs")
+    pb.add_argument("--nlopt-pairs", type=int, default=200, help="also minimise plane-map's objective pair by pair with "
+                    "nlopt on the first this many pairs (bench.plane_map_nlopt; 0: not)")
     pb.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     pb.set_defaults(func=_mapbench)
 
@@ -532,6 +564,8 @@ def build_parser() -> argparse.ArgumentParser:
     fz.add_argument("--recheck-every", type=_positive_int, default=1, help="refine every k-th chunk again in other "
                     "batches (default: every chunk; a sample of each chunk is always refined alone too)")
     fz.add_argument("--threads", type=_positive_int, default=1, help="torch threads of the learned heads")
+    fz.add_argument("--checkpoint", help="keep the progress in this JSON file after every chunk and continue from it "
+                    "when it exists (same settings); removed when the run completes")
     fz.add_argument("--quiet", action="store_true", help="no progress line")
     fz.add_argument("--json", help="also write the results record (bench.results) to this JSON file")
     fz.set_defaults(func=_fuzz)

@@ -18,19 +18,28 @@ result is compared byte for byte). Statuses are counted too. Problems come in fa
 The vectorised analytic refiners of the core (``planegeom.refiners.analytic``) run on ``problems``
 problems, the others (per-problem solvers, learned heads) on ``slow_problems``. The learned heads
 take at most 50 matches; no family makes more.
+
+A long run can keep a checkpoint (``run_fuzz(checkpoint=...)``, ``planegeom fuzz --checkpoint``): after
+every chunk the counts so far and the run's settings are written to it atomically (JSON, never a
+results record), and a run given an existing checkpoint continues after its last chunk, refusing one
+written with other settings. Chunks depend only on (seed, chunk), so a resumed run counts exactly what
+an uninterrupted one does (the per-refiner seconds aside).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 import planegeom as pg
+from planegeom.files import write_text
 from planegeom.synth import RandomPairsConfig, random_pairs
 
 from .memory import plane_only_refiners
@@ -243,6 +252,16 @@ class _Tally:
         self.problems += len(batch)
         self.seconds += time.perf_counter() - start
 
+    def state(self) -> dict:
+        """The tally as plain data (``restore`` reads it back)."""
+        return {"counts": dict(self.counts), "statuses": dict(self.statuses), "exceptions": dict(self.exceptions),
+                "examples": self.examples, "problems": self.problems, "seconds": self.seconds}
+
+    def restore(self, state: dict) -> None:
+        self.counts, self.statuses = Counter(state["counts"]), Counter(state["statuses"])
+        self.exceptions, self.examples = Counter(state["exceptions"]), dict(state["examples"])
+        self.problems, self.seconds = int(state["problems"]), float(state["seconds"])
+
     def _count(self, key, example):
         self.counts[key] += 1
         self.examples.setdefault(key, example)
@@ -260,16 +279,42 @@ def is_fast(name: str) -> bool:
     return pg.refiners.refiner_class(name).__module__ == "planegeom.refiners.analytic"
 
 
+def _read_checkpoint(path: Path, settings: dict) -> dict | None:
+    """The checkpoint at ``path`` when it exists (ValueError when it is not one or has other settings)."""
+    if not path.exists():
+        return None
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"checkpoint: {path} is not a fuzz checkpoint ({exc})") from None
+    if not isinstance(state, dict) or state.get("kind") != "planegeom fuzz checkpoint":
+        raise ValueError(f"checkpoint: {path} is not a fuzz checkpoint")
+    if state.get("settings") != settings:
+        raise ValueError(f"checkpoint: {path} was written by a run with other settings ({state.get('settings')}); "
+                         f"give another path or the same settings ({settings})")
+    return state
+
+
 def run_fuzz(problems: int, slow_problems: int | None = None, refiners=None, seed: int = 0, chunk_size: int = 512,
-             single_every: int = 64, recheck_every: int = 1, progress: bool = True) -> dict:
+             single_every: int = 64, recheck_every: int = 1, progress: bool = True, checkpoint=None) -> dict:
     """{"problems", "slow_problems", "seed", "families", "refiners": {name: counts}}: the chunks are drawn
     once and every refiner still short of its count refines each; every ``recheck_every``-th chunk is
-    refined again in other batches (all of them by default), every ``single_every``-th problem alone."""
+    refined again in other batches (all of them by default), every ``single_every``-th problem alone.
+    ``checkpoint``: a path to keep the progress at and continue from (module docstring)."""
     slow_problems = min(problems, 10_000) if slow_problems is None else slow_problems
     names = list(refiners) if refiners else plane_only_refiners()
     target = {name: problems if is_fast(name) else slow_problems for name in names}
     tallies = {name: _Tally(name) for name in names}
     done, chunk = 0, 0
+    settings = {"problems": problems, "slow_problems": slow_problems, "refiners": names, "seed": seed,
+                "chunk_size": chunk_size, "single_every": single_every, "recheck_every": recheck_every}
+    if checkpoint is not None:
+        checkpoint = Path(checkpoint)
+        state = _read_checkpoint(checkpoint, settings)
+        if state is not None:
+            done, chunk = int(state["done"]), int(state["chunk"])
+            for name, tally in tallies.items():
+                tally.restore(state["tallies"][name])
     while done < max(target.values()):
         size = min(chunk_size, max(target.values()) - done)
         items = make_problems(seed, chunk, size)
@@ -278,6 +323,10 @@ def run_fuzz(problems: int, slow_problems: int | None = None, refiners=None, see
                 tally.run(items[:target[name] - tally.problems], seed, chunk, single_every, chunk % recheck_every == 0)
         done += size
         chunk += 1
+        if checkpoint is not None:
+            write_text(checkpoint, json.dumps({"kind": "planegeom fuzz checkpoint", "settings": settings, "done": done,
+                                               "chunk": chunk, "tallies": {n: t.state() for n, t in tallies.items()}}),
+                       name="checkpoint")
         if progress:
             print(f"\rfuzz: {done:,} of {max(target.values()):,} problems", end="", file=sys.stderr, flush=True)
     if progress:

@@ -38,8 +38,11 @@ def _problems(pairs: int, planes: int, seed: int, data: str | None):
 
 
 def run_plane_map_throughput(pairs: int = 2000, planes: int = 8, repeats: int = 5, seed: int = 0,
-                             data: str | None = None, refiners=REFINERS) -> dict:
-    """Time ``refine_batch`` of each refiner on the same problems; returns a JSON-ready report."""
+                             data: str | None = None, refiners=REFINERS, nlopt_pairs: int = 0) -> dict:
+    """Time ``refine_batch`` of each refiner on the same problems, and with ``nlopt_pairs`` the per-pair nlopt
+    minimisation of the same objective on that many of them (``bench.plane_map_nlopt``); returns a JSON-ready
+    report."""
+    pg.validate.integer(nlopt_pairs, "nlopt_pairs", minimum=0)
     pinned = _pin_one_core()
     problems, source = _problems(pairs, planes, seed, data)
     n = len(problems)
@@ -62,7 +65,12 @@ def run_plane_map_throughput(pairs: int = 2000, planes: int = 8, repeats: int = 
         w, c = np.array(wall[name]), np.array(cpu[name])
         stages[name] = {"wall_s": wall[name], "cpu_s": cpu[name], "pairs_per_s": n / float(np.median(w)),
                         "best_pairs_per_s": n / float(w.min()), "cpu_pairs_per_s": n / float(np.median(c))}
-    return {"source": source, "pairs": n, "matches_mean": float(matches.mean()), "repeats": repeats,
+    nlopt = None
+    if nlopt_pairs:
+        from .plane_map_nlopt import run_nlopt_comparison
+
+        nlopt = run_nlopt_comparison(problems[:nlopt_pairs])
+    return {"source": source, "pairs": n, "matches_mean": float(matches.mean()), "repeats": repeats, "nlopt": nlopt,
             "machine": {"python": platform.python_version(), "numpy": np.__version__,
                         "cpu": platform.processor() or platform.machine(), "cores": pinned},
             "refiners": stages, "target_pairs_per_s": TARGET_PAIRS_PER_S}
@@ -76,4 +84,12 @@ def format_plane_map_report(report: dict) -> str:
         verdict = "meets" if r["pairs_per_s"] >= report["target_pairs_per_s"] else "MISSES"
         lines.append(f"{name:<20} | {r['pairs_per_s']:14,.0f} | {r['best_pairs_per_s']:8,.0f} | "
                      f"{r['cpu_pairs_per_s']:13,.0f} | {verdict}")
+    nl = report.get("nlopt")
+    if nl:
+        gap = nl["nlopt_F_minus_plane_map_F"]
+        lines.append(f"nlopt LD_LBFGS pair by pair, same objective and gradient, one start at plane-map's level, on "
+                     f"{nl['pairs']} of the pairs: {nl['nlopt_pairs_per_s']:,.0f} pairs/s (plane-map on the same pairs: "
+                     f"{nl['plane_map_pairs_per_s']:,.0f}), {nl['nlopt_evaluations_median']:.0f} evaluations (median); "
+                     f"F minus plane-map's: median {gap['median']:.2g}, 90 % {gap['q90']:.3g}, worse by > 1 on "
+                     f"{100 * gap['share_worse_by_1']:.0f} %")
     return "\n".join(lines)

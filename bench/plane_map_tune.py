@@ -27,7 +27,8 @@ from scipy.spatial.transform import Rotation
 import planegeom as pg
 from planegeom.plane_map import PlaneMapOptions, plane_map
 
-__all__ = ["training_sets", "fit_student_t", "fit_initial_priors", "run_plane_map_tune", "STEPS", "DRAWS"]
+__all__ = ["training_sets", "fit_student_t", "fit_initial_priors", "run_plane_map_tune", "run_nopesac_map_tune", "STEPS",
+           "PRIOR_STEPS", "DRAWS", "NOPESAC_MAP_DRAWS"]
 
 #: option -> multiplicative step of the coordinate descent
 STEPS = {"rotation_prior_scale_deg": 1.3, "rotation_prior_dof": 1.3, "translation_prior_scale_m": 1.3,
@@ -104,10 +105,14 @@ def _medians(d, R, t):
     return (float(np.median(pg.translation_error_m(t, d["tg"]))), float(np.median(pg.rotation_error_deg(R, d["Rg"]))))
 
 
-def _score(data, options: PlaneMapOptions):
+def _score(data, options, start=("R0", "t0")):
+    """(sum over the sets of the rotation and translation medians each divided by the initial pose's, {set:
+    (t median, R median)}) of ``plane_map`` from the poses ``start`` (keys of each set's arrays) under
+    ``options`` (one ``PlaneMapOptions``, or a callable set name -> options)."""
     total, rows = 0.0, {}
     for name, d in data.items():
-        r = plane_map(d["R0"], d["t0"], d["n1"], d["d1"], d["n2"], d["d2"], d["valid"], options=options)
+        o = options(name) if callable(options) else options
+        r = plane_map(d[start[0]], d[start[1]], d["n1"], d["d1"], d["n2"], d["d2"], d["valid"], options=o)
         t_med, r_med = _medians(d, r.R, r.t)
         t0_med, r0_med = _medians(d, d["R0"], d["t0"])
         total += t_med / t0_med + r_med / r0_med
@@ -115,19 +120,12 @@ def _score(data, options: PlaneMapOptions):
     return total, rows
 
 
-DRAWS = ((1, 2000), (3, 3000))
-
-
-def run_plane_map_tune(draws=DRAWS, rounds: int = 3, workers: int = 1, progress: bool = True):
-    """Fit the priors, then coordinate descent; returns (best options as a dict, best score, log lines)."""
-    draws = tuple((int(seed), int(pairs)) for seed, pairs in draws)
-    if any(seed == 0 for seed, _ in draws):
-        raise ValueError("draws: seed 0 is the test seed; tune on other seeds")
-    data = _load(draws, workers, progress)
-    current = dataclasses.replace(PlaneMapOptions(), **fit_initial_priors(data))
-    best, rows = _score(data, current)
+def _descend(score, current: PlaneMapOptions, steps: dict, rounds: int, progress: bool):
+    """Coordinate descent (module docstring) of ``score(options) -> (score, rows)`` from ``current``;
+    returns (best options, best score, log lines)."""
+    best, rows = score(current)
     log = [f"start {best:.4f} {rows}"]
-    steps = dict(STEPS)
+    steps = dict(steps)
     for rnd in range(rounds):
         kept = False
         for name, step in steps.items():
@@ -136,14 +134,76 @@ def run_plane_map_tune(draws=DRAWS, rounds: int = 3, workers: int = 1, progress:
                     candidate = dataclasses.replace(current, **{name: getattr(current, name) * factor})
                 except ValueError:   # outside the option's range
                     continue
-                score, rows = _score(data, candidate)
-                if score < best - 1e-3:
-                    best, current, kept = score, candidate, True
+                value, rows = score(candidate)
+                if value < best - 1e-3:
+                    best, current, kept = value, candidate, True
                     log.append(f"round {rnd}: {name} = {getattr(current, name):.4g} -> {best:.4f} {rows}")
                     if progress:
                         print(log[-1], flush=True)
                     break
         if not kept:
             steps = {k: v ** 0.5 for k, v in steps.items()}
-    chosen = {name: getattr(current, name) for name in list(STEPS)}
-    return chosen, best, log
+    return current, best, log
+
+
+DRAWS = ((1, 2000), (3, 3000))
+
+
+def _check_draws(draws):
+    draws = tuple((int(seed), int(pairs)) for seed, pairs in draws)
+    if any(seed == 0 for seed, _ in draws):
+        raise ValueError("draws: seed 0 is the test seed; tune on other seeds")
+    return draws
+
+
+def run_plane_map_tune(draws=DRAWS, rounds: int = 3, workers: int = 1, progress: bool = True):
+    """Fit the priors, then coordinate descent; returns (best options as a dict, best score, log lines)."""
+    data = _load(_check_draws(draws), workers, progress)
+    start = dataclasses.replace(PlaneMapOptions(), **fit_initial_priors(data))
+    current, best, log = _descend(lambda o: _score(data, o), start, STEPS, rounds, progress)
+    return {name: getattr(current, name) for name in list(STEPS)}, best, log
+
+
+#: The options ``planegeom tune --nopesac-map`` chooses, with their coordinate-descent steps: the priors only
+PRIOR_STEPS = {name: STEPS[name] for name in ("rotation_prior_scale_deg", "rotation_prior_dof",
+                                              "translation_prior_scale_m", "translation_prior_dof")}
+#: (seed, pairs) per training set of ``planegeom tune --nopesac-map``
+NOPESAC_MAP_DRAWS = ((1, 1500), (3, 1500))
+
+
+def run_nopesac_map_tune(family: str, draws=NOPESAC_MAP_DRAWS, rounds: int = 2, workers: int = 1, weights=None,
+                         progress: bool = True):
+    """``nopesac-map``'s MAP priors for ``family`` ("mp3d" or "scannet") on its training sets (those of
+    ``training_sets`` of the family): ``nopesac-pi`` (``weights``, or the shipped file) refines every pair,
+    the Student-t priors are fitted by maximum likelihood to its errors (rotation tangent vectors and
+    translations), then the coordinate descent over them alone (``PRIOR_STEPS``), ``plane_map`` starting
+    at the head's poses, the other options ``plane-map``'s. Returns (the four priors as a dict, best score,
+    log lines)."""
+    from planegeom import refiners
+    from planegeom.synth import generate
+
+    draws = _check_draws(draws)
+    head = refiners.get("nopesac-pi", **({} if weights is None else {"weights": str(weights)}))
+    data = {}
+    for name, preset in training_sets().items():
+        if preset.family != family:
+            continue
+        items = [it for seed, pairs in draws for it in generate(preset, pairs, seed, workers=workers)]
+        d = _arrays(items)
+        results = head.refine_batch([it.problem for it in items])
+        if any(r.status == "no-weights" for r in results):
+            raise ValueError(f"weights: no nopesac-pi weights for {family!r} problems; pass weights=<path>")
+        d["Rl"] = np.stack([r.pose.R for r in results])
+        d["tl"] = np.stack([r.pose.t for r in results])
+        data[name] = d
+        if progress:
+            print(f"  {name}: {len(items)} pairs, head {_medians(d, d['Rl'], d['tl'])}", flush=True)
+    if not data:
+        raise ValueError(f"family: no training sets of {family!r}; expected mp3d or scannet")
+    rot = np.concatenate([Rotation.from_matrix(d["Rl"] @ np.swapaxes(d["Rg"], 1, 2)).as_rotvec() for d in data.values()])
+    trans = np.concatenate([d["tl"] - d["tg"] for d in data.values()])
+    (nu_r, c_r), (nu_t, c_t) = fit_student_t(rot), fit_student_t(trans)
+    start = dataclasses.replace(PlaneMapOptions(), rotation_prior_dof=nu_r, rotation_prior_scale_deg=float(np.degrees(c_r)),
+                                translation_prior_dof=nu_t, translation_prior_scale_m=c_t)
+    current, best, log = _descend(lambda o: _score(data, o, start=("Rl", "tl")), start, PRIOR_STEPS, rounds, progress)
+    return {name: getattr(current, name) for name in PRIOR_STEPS}, best, log

@@ -181,7 +181,15 @@ SMALL_NOAIM = SMALL.replace(name="small-noaim", aim=False)
 #: ``small`` without the plane warping (the paper's "AIM" row: ``PoseHead(warp_planes=False)``)
 SMALL_NOWARP = SMALL.replace(name="small-nowarp", warp_planes=False)
 
-CONFIGS = {"small": SMALL, "small-pi": SMALL_PI, "small-noaim": SMALL_NOAIM, "small-nowarp": SMALL_NOWARP, "paper": PAPER}
+#: ``small-pi`` with twice its pose-head widths, four times its training pairs (16000, fresh from the same
+#: streams) and 1.5 times its schedule (9600 iterations, the same relative step positions); the matcher
+#: stays ``small``'s (no refiner uses it). Beyond the paper: the head of ``nopesac-map``'s MP3D start.
+MEDIUM_PI = SMALL_PI.replace(name="medium-pi", pose_dim=128, geo_dim=512, decoder_dim=256, score_hidden=128,
+                             score_dim=64, train_pairs=16_000,
+                             stages=(Stage("pose-init", 7_500, (5_100, 6_600), False), Stage("refine", 2_100, (900,), True)))
+
+CONFIGS = {"small": SMALL, "small-pi": SMALL_PI, "medium-pi": MEDIUM_PI, "small-noaim": SMALL_NOAIM,
+           "small-nowarp": SMALL_NOWARP, "paper": PAPER}
 
 
 def get_config(name: str) -> TrainConfig:

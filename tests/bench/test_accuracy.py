@@ -14,7 +14,7 @@ QUICK = ("plane-map", "plane-map-upright", "closed-form")
 
 
 def test_report_per_set_beside_the_paper_and_cached(tmp_path):
-    config = AccuracyConfig(sets=("scannet-noise-0.1m-5deg", "mp3d-corrupted"), pairs=3, seed=4, methods=QUICK,
+    config = AccuracyConfig(sets=("scannet-noise-0.1m-5deg", "mp3d-corrupted"), pairs=3, seed=4, methods=QUICK, chosen="plane-map",
                             cache_dir=str(tmp_path / "cache"), workers=1)
     report = run_accuracy(config)
     scannet, corrupted = report["sets"]["scannet-noise-0.1m-5deg"], report["sets"]["mp3d-corrupted"]
@@ -56,7 +56,7 @@ def test_config_errors_name_the_argument():
 def test_accuracy_command_writes_json(tmp_path, capsys):
     path = tmp_path / "a.json"
     argv = ["accuracy", "--sets", "scannet-like", "--pairs", "2", "--seed", "3", "--methods", "plane-map", "closed-form",
-            "--cache-dir", str(tmp_path / "c"), "--workers", "1", "--json", str(path), "--quiet"]
+            "--chosen", "plane-map", "--cache-dir", str(tmp_path / "c"), "--workers", "1", "--json", str(path), "--quiet"]
     assert cli.main(argv) == 0
     out = capsys.readouterr().out
     assert "scannet-like" in out and "plane-map" in out
@@ -86,3 +86,16 @@ def test_plane_map_tuning_pieces():
     assert len(training_sets()) == 10 and "mp3d-train corrupted" in training_sets()
     with pytest.raises(ValueError, match="test seed"):
         run_plane_map_tune(((0, 10),))
+
+
+def test_nopesac_map_tuning_fits_the_head_errors_and_descends(monkeypatch):
+    import bench.plane_map_tune as tune
+
+    with pytest.raises(ValueError, match="test seed"):
+        tune.run_nopesac_map_tune("mp3d", ((0, 10),))
+    with pytest.raises(ValueError, match="family"):
+        tune.run_nopesac_map_tune("kitti", ((1, 2),), progress=False)
+    monkeypatch.setattr(tune, "PRIOR_STEPS", {"rotation_prior_scale_deg": 1.3})
+    chosen, score, log = tune.run_nopesac_map_tune("scannet", ((1, 6),), rounds=1, progress=False)
+    assert set(chosen) == {"rotation_prior_scale_deg"} and np.isfinite(score) and log[0].startswith("start")
+    assert 0 < chosen["rotation_prior_scale_deg"] < 90

@@ -43,3 +43,45 @@ def test_cli(capsys):
     out = capsys.readouterr().out
     assert "closed-form" in out and "batch-dependent" in out
     assert cli.main(["fuzz", "--methods", "homo-ref"]) == 2
+
+
+def _without_seconds(report):
+    return {**report, "refiners": {n: {k: v for k, v in r.items() if k != "seconds"} for n, r in report["refiners"].items()}}
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint_to_the_same_counts(tmp_path, monkeypatch):
+    import bench.fuzz as fz
+
+    kwargs = dict(problems=90, slow_problems=30, refiners=["closed-form", "ransac-3pl", "plane-map"], chunk_size=20,
+                  single_every=7, recheck_every=2, progress=False)
+    whole = run_fuzz(**kwargs)
+    ckpt = tmp_path / "fuzz-state.json"
+    real = fz.make_problems
+
+    def interrupted(seed, chunk, size):
+        if chunk == 3:
+            raise KeyboardInterrupt
+        return real(seed, chunk, size)
+
+    monkeypatch.setattr(fz, "make_problems", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_fuzz(**kwargs, checkpoint=ckpt)
+    monkeypatch.setattr(fz, "make_problems", real)
+    assert ckpt.exists() and '"done": 60' in ckpt.read_text()
+    resumed = run_fuzz(**kwargs, checkpoint=ckpt)
+    assert _without_seconds(resumed) == _without_seconds(whole)
+    with pytest.raises(ValueError, match="checkpoint: .* other settings"):
+        run_fuzz(**{**kwargs, "seed": 1}, checkpoint=ckpt)
+    (tmp_path / "junk.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a fuzz checkpoint"):
+        run_fuzz(**kwargs, checkpoint=tmp_path / "junk.json")
+
+
+def test_the_cli_removes_its_checkpoint_when_the_run_completes(tmp_path, capsys):
+    ckpt, rec = tmp_path / "state.json", tmp_path / "fuzz.json"
+    assert cli.main(["fuzz", "--problems", "30", "--chunk", "10", "--methods", "closed-form", "--quiet",
+                     "--checkpoint", str(ckpt), "--json", str(rec)]) == 0
+    assert rec.exists() and not ckpt.exists()
+    assert cli.main(["fuzz", "--problems", "30", "--methods", "closed-form", "--quiet",
+                     "--checkpoint", str(tmp_path / "missing" / "state.json")]) == 2
+    assert "checkpoint" in capsys.readouterr().err

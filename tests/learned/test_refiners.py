@@ -75,9 +75,9 @@ def test_a_family_without_shipped_weights_is_reported_per_problem(monkeypatch, t
     assert mixed[1].status != "no-weights" and mixed[1].pose.R.tobytes() == alone.pose.R.tobytes()
 
 
-def test_nopesac_pi_reports_scannet_problems_per_problem():
-    # no ScanNet weights are shipped for the permutation-invariant head
-    assert not lr.PI_WEIGHTS["scannet"].is_file() and lr.PI_WEIGHTS["mp3d"].is_file()
+def test_nopesac_pi_reports_a_family_without_weights_per_problem(monkeypatch, tmp_path):
+    assert lr.PI_WEIGHTS["mp3d"].is_file()
+    monkeypatch.setattr(lr, "PI_WEIGHTS", {"mp3d": lr.PI_WEIGHTS["mp3d"], "scannet": tmp_path / "missing.pt"})
     P = pg.synth.random_pairs(3, pg.synth.RandomPairsConfig(num_planes=6, outlier_ratio=0.3), seed=2).problems()
     batch = [P[0], dataclasses.replace(P[1], template_set="scannet"), P[2]]
     res = refiners.get("nopesac-pi").refine_batch(batch)
