@@ -288,13 +288,13 @@ def accuracy_headline(report: dict) -> dict:
 
 def markdown_accuracy(report: dict) -> str:
     """The README's accuracy block: per set, the chosen refiner, its upright variant, the paper's row, the
-    best other row, and the margins (paper minus ours, medians)."""
+    best other row without the upright prior, and the margins (paper minus ours, medians)."""
     cfg = report["config"]
     chosen = cfg["chosen"]
-    others = [m for m in cfg["methods"] if m not in (chosen, f"{chosen}-upright")]
+    others = [m for m in cfg["methods"] if m != chosen and not m.endswith("-upright")]   # upright: an explicit prior
     fmt = lambda x: "-" if x is None else f"{x['trans_median_m']:.3f} / {x['rot_median_deg']:.2f}"
     lines = [f"{cfg['pairs']} pairs per set, seed {cfg['seed']}; translation / rotation medians (m / °):", "",
-             f"| set | `{chosen}` | `{chosen}-upright` | paper | best other row (t; R) | margin (t / R) |",
+             f"| set | `{chosen}` | `{chosen}-upright` | paper | best other row, not upright (t; R) | margin (t / R) |",
              "|---|---|---|---|---|---|"]
     for name, s in report["sets"].items():
         summ = {m: r.get("summary") for m, r in s["methods"].items()}

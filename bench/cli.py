@@ -479,7 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--nopesac-map", choices=("mp3d", "scannet"), metavar="FAMILY",
                     help="choose nopesac-map's MAP priors for this family instead (bench.plane_map_tune: the family's "
                          "training sets, maximum likelihood then coordinate descent)")
-    tu.add_argument("--weights", help="with --nopesac-map: nopesac-pi weights file (default: the shipped one)")
+    tu.add_argument("--weights", help="with --nopesac-map: the head's weights file (default: nopesac-map's own)")
     tu.add_argument("--draws", nargs="+", metavar="SEED:PAIRS", help="with --plane-map / --nopesac-map: pairs per "
                     "training set and seed (defaults 1:2000 3:3000 / 1:1500 3:1500)")
     tu.add_argument("--rounds", type=_positive_int, default=None,

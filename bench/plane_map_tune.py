@@ -174,7 +174,8 @@ NOPESAC_MAP_DRAWS = ((1, 1500), (3, 1500))
 def run_nopesac_map_tune(family: str, draws=NOPESAC_MAP_DRAWS, rounds: int = 2, workers: int = 1, weights=None,
                          progress: bool = True):
     """``nopesac-map``'s MAP priors for ``family`` ("mp3d" or "scannet") on its training sets (those of
-    ``training_sets`` of the family): ``nopesac-pi`` (``weights``, or the shipped file) refines every pair,
+    ``training_sets`` of the family): ``nopesac-pi`` with the head ``weights`` (default: nopesac-map's,
+    ``learned.map_refiner.HEAD_WEIGHTS[family]``) refines every pair,
     the Student-t priors are fitted by maximum likelihood to its errors (rotation tangent vectors and
     translations), then the coordinate descent over them alone (``PRIOR_STEPS``), ``plane_map`` starting
     at the head's poses, the other options ``plane-map``'s. Returns (the four priors as a dict, best score,
@@ -182,8 +183,14 @@ def run_nopesac_map_tune(family: str, draws=NOPESAC_MAP_DRAWS, rounds: int = 2, 
     from planegeom import refiners
     from planegeom.synth import generate
 
+    from learned.map_refiner import HEAD_WEIGHTS
+
     draws = _check_draws(draws)
-    head = refiners.get("nopesac-pi", **({} if weights is None else {"weights": str(weights)}))
+    if weights is None:
+        if family not in HEAD_WEIGHTS:
+            raise ValueError(f"family: no training sets of {family!r}; expected mp3d or scannet")
+        weights = HEAD_WEIGHTS[family]
+    head = refiners.get("nopesac-pi", weights=str(weights))
     data = {}
     for name, preset in training_sets().items():
         if preset.family != family:
@@ -191,8 +198,6 @@ def run_nopesac_map_tune(family: str, draws=NOPESAC_MAP_DRAWS, rounds: int = 2, 
         items = [it for seed, pairs in draws for it in generate(preset, pairs, seed, workers=workers)]
         d = _arrays(items)
         results = head.refine_batch([it.problem for it in items])
-        if any(r.status == "no-weights" for r in results):
-            raise ValueError(f"weights: no nopesac-pi weights for {family!r} problems; pass weights=<path>")
         d["Rl"] = np.stack([r.pose.R for r in results])
         d["tl"] = np.stack([r.pose.t for r in results])
         data[name] = d

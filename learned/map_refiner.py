@@ -2,9 +2,9 @@
 
 Two stages per problem, each batch independent:
 
-1. ``nopesac-pi`` (permutation-invariant scoring, Soft fusion; ``learned.refiners``) refines the
-   problem's initial pose from its matches: learned hypotheses and scores, where plain geometry has no
-   notion of which planes a real layout holds.
+1. ``nopesac-pi``'s refinement (permutation-invariant scoring, Soft fusion; ``learned.refiners``) with the
+   head ``HEAD_WEIGHTS[problem.template_set]`` refines the problem's initial pose from its matches: learned
+   hypotheses and scores, where plain geometry has no notion of which planes a real layout holds.
 2. ``planegeom.plane_map`` starts from that pose, with the Student-t priors of the MAP centred on it
    and sized for the learned head's error, not the initial pose's: the planes' likelihood (with the
    noise level estimated per pair and wrong matches as a mixture) polishes it, the one-plane and
@@ -14,7 +14,7 @@ Two stages per problem, each batch independent:
 The MAP options of each family are ``MAP_OPTIONS[problem.template_set]``: ``plane-map``'s own options
 with the four prior values (dof and scale, rotation and translation) chosen on training presets only by
 ``planegeom tune --nopesac-map`` (``bench.plane_map_tune.run_nopesac_map_tune``); ``Options.map``
-replaces them for every family. A problem whose family has no ``nopesac-pi`` weights keeps its initial
+replaces them for every family. A problem whose family has no head weights keeps its initial
 pose with the status "no-weights" (no MAP without the head the priors were sized for). Statuses
 otherwise: "no-matches" (the head's start is the pose), "worse-than-initial" (``worse_than_initial``
 against the problem's initial pose) or "ok"; inliers are the correspondences with MAP posterior
@@ -28,24 +28,28 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import numpy as np
-
 from planegeom.camera import MP3D_UP_AXIS
 from planegeom.plane_map import PlaneMapOptions, plane_map
 from planegeom.pose import Pose
-from planegeom.problem import RefineResult, pad_problems
+from planegeom.problem import pad_problems
 from planegeom.refiners import register
 from planegeom.solvers.upright import upright_axis
 
-from .refiners import NopeSACOptions, NopeSACPiRefiner, worse_than_initial
+from .checkpoint import SHIPPED_WEIGHTS
+from .refiners import PI_WEIGHTS, NopeSACOptions, NopeSACPiRefiner, worse_than_initial
 
-__all__ = ["MAP_OPTIONS", "NopeSACMapOptions", "NopeSACMapRefiner", "UprightNopeSACMapOptions",
+__all__ = ["HEAD_WEIGHTS", "MAP_OPTIONS", "NopeSACMapOptions", "NopeSACMapRefiner", "UprightNopeSACMapOptions",
            "UprightNopeSACMapRefiner"]
+
+#: family -> the head of the first stage: for MP3D a ``medium-pi`` run (chosen over nopesac-pi's ``small-pi``
+#: head on training sets: ``planegeom tune --nopesac-map mp3d`` scores 5.052 against 5.067), for ScanNet
+#: nopesac-pi's own ``small-pi`` head (learned/weights/README.md)
+HEAD_WEIGHTS = {"mp3d": SHIPPED_WEIGHTS["mp3d"].parent / "nopesac-pi-medium-mp3d.pt", "scannet": PI_WEIGHTS["scannet"]}
 
 #: family -> the MAP options of ``nopesac-map`` (module docstring; values from ``planegeom tune --nopesac-map``)
 MAP_OPTIONS = {
-    "mp3d": PlaneMapOptions(rotation_prior_dof=1.43, rotation_prior_scale_deg=3.069,
-                            translation_prior_dof=2.261, translation_prior_scale_m=0.2504),
+    "mp3d": PlaneMapOptions(rotation_prior_dof=1.078, rotation_prior_scale_deg=1.662,
+                            translation_prior_dof=2.776, translation_prior_scale_m=0.2218),
     "scannet": PlaneMapOptions(rotation_prior_dof=1.933, rotation_prior_scale_deg=6.961,
                                translation_prior_dof=4.505, translation_prior_scale_m=0.2039),
 }
@@ -71,10 +75,14 @@ class NopeSACMapOptions(NopeSACOptions):
 
 @register
 class NopeSACMapRefiner(NopeSACPiRefiner):
-    """``nopesac-pi``'s pose polished by ``plane_map`` with priors centred on it (module docstring)."""
+    """A permutation-invariant head's pose polished by ``plane_map`` with priors centred on it (module docstring)."""
 
     name = "nopesac-map"
     Options = NopeSACMapOptions
+
+    @classmethod
+    def shipped_weights(cls) -> dict:
+        return HEAD_WEIGHTS
 
     def map_options(self, family: str) -> PlaneMapOptions:
         """The MAP options used for ``family``'s problems."""

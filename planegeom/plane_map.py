@@ -43,7 +43,10 @@ normals, no match) the prior holds them at the initial pose. Each start ends wit
 score -F - log det(H) / 2 - rho_level(log s); the best start is the answer. Batched: every pair's
 arithmetic is elementwise over the batch (component-first arrays as ``planegeom._kernels``; pairs
 grouped by their number of correspondences, padding rows weighing exactly zero), so a pair's result
-has the same bytes alone or in any batch.
+has the same bytes alone or in any batch. Hand-written rather than nlopt or scipy: those optimise one
+pair per call; nlopt's LD_LBFGS on this objective and gradient, one start, runs at 43 pairs/s against
+602 for this whole multi-start solve on the same 200 pairs, and ends worse by more than 1 in F on 6 %
+of them (``planegeom mapbench``, ``bench.plane_map_nlopt``).
 
 With ``upright_axis`` the rotation is a yaw about that axis (an explicit prior for upright pairs):
 R = Exp(a phi) R_u with R_u the yaw nearest R0, the prior still on omega = log(R R0^T).

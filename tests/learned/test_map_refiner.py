@@ -21,7 +21,9 @@ def problems():
 
 
 def test_registered_with_the_pi_head_and_its_options():
+    assert lm.HEAD_WEIGHTS["mp3d"].is_file() and lm.HEAD_WEIGHTS["scannet"] == lr.PI_WEIGHTS["scannet"]
     r = refiners.get("nopesac-map")
+    assert r.num_parameters("mp3d") > 2 * r.num_parameters("scannet")   # the wider medium-pi head for MP3D
     assert isinstance(r, lm.NopeSACMapRefiner) and isinstance(r, lr.NopeSACPiRefiner)
     assert r.map_options("mp3d") is lm.MAP_OPTIONS["mp3d"] and r.map_options("scannet") is lm.MAP_OPTIONS["scannet"]
     mine = PlaneMapOptions(rotation_prior_scale_deg=3.0)
@@ -36,7 +38,7 @@ def test_bad_options_name_the_argument(bad, match):
 
 
 def test_it_is_plane_map_started_at_the_head_pose(problems):
-    head = refiners.get("nopesac-pi").refine_batch(problems)
+    head = refiners.get("nopesac-pi", weights=str(lm.HEAD_WEIGHTS["mp3d"])).refine_batch(problems)
     res = refiners.get("nopesac-map").refine_batch(problems)
     started = [dataclasses.replace(p, initial=h.pose) for p, h in zip(problems, head)]
     R0, t0, n1, d1, n2, d2, valid = pg.pad_problems(started)
@@ -72,7 +74,7 @@ def test_a_problem_gives_the_same_bytes_alone_and_in_any_batch(problems):
 
 
 def test_a_family_without_weights_keeps_its_initial_pose(monkeypatch, tmp_path, problems):
-    monkeypatch.setattr(lr, "PI_WEIGHTS", {"mp3d": lr.PI_WEIGHTS["mp3d"], "scannet": tmp_path / "missing.pt"})
+    monkeypatch.setattr(lm, "HEAD_WEIGHTS", {"mp3d": lm.HEAD_WEIGHTS["mp3d"], "scannet": tmp_path / "missing.pt"})
     scannet = dataclasses.replace(problems[5], template_set="scannet")
     r = refiners.get("nopesac-map")
     res = r.refine_batch([problems[5], scannet])
@@ -103,7 +105,7 @@ def test_the_upright_variant_is_plane_map_with_the_up_axis(problems):
     up = refiners.get("nopesac-map-upright")
     assert np.allclose(up.map_options("mp3d").upright_axis, MP3D_UP_AXIS)
     assert refiners.get("nopesac-map").map_options("mp3d").upright_axis is None
-    head = refiners.get("nopesac-pi").refine_batch(problems[3:6])
+    head = refiners.get("nopesac-pi", weights=str(lm.HEAD_WEIGHTS["mp3d"])).refine_batch(problems[3:6])
     started = [dataclasses.replace(p, initial=h.pose) for p, h in zip(problems[3:6], head)]
     expect = plane_map(*pg.pad_problems(started), options=dataclasses.replace(lm.MAP_OPTIONS["mp3d"], upright_axis=MP3D_UP_AXIS))
     for b, r in enumerate(up.refine_batch(problems[3:6])):
