@@ -299,13 +299,23 @@ def _results(args) -> int:
     return 0
 
 
+def _draws(args, default) -> tuple:
+    """``--draws SEED:PAIRS ...`` as ((seed, pairs), ...), or ``default`` when not given."""
+    if args.draws is None:
+        return default
+    try:
+        return tuple((int(seed), int(pairs)) for seed, pairs in (d.split(":") for d in args.draws))
+    except ValueError:
+        raise ValueError(f"draws: expected SEED:PAIRS items such as 1:2000, got {' '.join(args.draws)}") from None
+
+
 def _tune(args) -> int:
     if args.plane_map and args.nopesac_map:
         raise ValueError("nopesac_map: give --plane-map or --nopesac-map, not both")
     if args.nopesac_map:
         from .plane_map_tune import NOPESAC_MAP_DRAWS, run_nopesac_map_tune
 
-        draws = NOPESAC_MAP_DRAWS if args.draws is None else tuple(tuple(int(x) for x in d.split(":")) for d in args.draws)
+        draws = _draws(args, NOPESAC_MAP_DRAWS)
         chosen, score, _ = run_nopesac_map_tune(args.nopesac_map, draws, rounds=args.rounds or 2, workers=args.workers,
                                                 weights=args.weights)
         print(f"nopesac-map priors for {args.nopesac_map} chosen on its training sets (score {score:.4f}):")
@@ -315,7 +325,7 @@ def _tune(args) -> int:
     if args.plane_map:
         from .plane_map_tune import DRAWS, run_plane_map_tune
 
-        draws = DRAWS if args.draws is None else tuple(tuple(int(x) for x in d.split(":")) for d in args.draws)
+        draws = _draws(args, DRAWS)
         chosen, score, _ = run_plane_map_tune(draws, rounds=args.rounds or 3, workers=args.workers)
         print(f"plane-map options chosen on the training sets (score {score:.4f}):")
         for name, value in chosen.items():

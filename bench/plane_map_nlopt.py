@@ -20,17 +20,7 @@ from scipy.spatial.transform import Rotation
 import planegeom as pg
 from planegeom.plane_map import PlaneMapOptions, plane_map, plane_map_objective
 
-__all__ = ["left_jacobian", "nlopt_plane_map", "run_nlopt_comparison"]
-
-
-def left_jacobian(phi: np.ndarray) -> np.ndarray:
-    """The left Jacobian J_l (3, 3) of SO(3) at the rotation vector phi (3,), radians:
-    Exp(phi + d) = Exp(J_l(phi) d) Exp(phi) to first order (scipy's Rotation has no Jacobians)."""
-    theta = float(np.linalg.norm(phi))
-    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
-    if theta < 1e-6:
-        return np.eye(3) + 0.5 * K + K @ K / 6.0
-    return np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * K + (theta - np.sin(theta)) / theta**3 * K @ K
+__all__ = ["nlopt_plane_map", "run_nlopt_comparison"]
 
 
 def nlopt_plane_map(R0, t0, n1, d1, n2, d2, level, options: PlaneMapOptions = PlaneMapOptions(),
@@ -52,7 +42,7 @@ def nlopt_plane_map(R0, t0, n1, d1, n2, d2, level, options: PlaneMapOptions = Pl
         R, t = pose(x)
         F, g = plane_map_objective(R, t, R0, t0, n1, d1, n2, d2, level, options=options)
         if grad.size:
-            grad[:3] = left_jacobian(x[:3]).T @ g[:3]
+            grad[:3] = pg.left_jacobian(x[:3]).T @ g[:3]
             grad[3:] = g[3:]
         return float(F)
 

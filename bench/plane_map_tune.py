@@ -105,14 +105,12 @@ def _medians(d, R, t):
     return (float(np.median(pg.translation_error_m(t, d["tg"]))), float(np.median(pg.rotation_error_deg(R, d["Rg"]))))
 
 
-def _score(data, options, start=("R0", "t0")):
+def _score(data, options: PlaneMapOptions, start=("R0", "t0")):
     """(sum over the sets of the rotation and translation medians each divided by the initial pose's, {set:
-    (t median, R median)}) of ``plane_map`` from the poses ``start`` (keys of each set's arrays) under
-    ``options`` (one ``PlaneMapOptions``, or a callable set name -> options)."""
+    (t median, R median)}) of ``plane_map`` from the poses ``start`` (keys of each set's arrays)."""
     total, rows = 0.0, {}
     for name, d in data.items():
-        o = options(name) if callable(options) else options
-        r = plane_map(d[start[0]], d[start[1]], d["n1"], d["d1"], d["n2"], d["d2"], d["valid"], options=o)
+        r = plane_map(d[start[0]], d[start[1]], d["n1"], d["d1"], d["n2"], d["d2"], d["valid"], options=options)
         t_med, r_med = _medians(d, r.R, r.t)
         t0_med, r0_med = _medians(d, d["R0"], d["t0"])
         total += t_med / t0_med + r_med / r0_med
@@ -186,15 +184,12 @@ def run_nopesac_map_tune(family: str, draws=NOPESAC_MAP_DRAWS, rounds: int = 2, 
     from learned.map_refiner import HEAD_WEIGHTS
 
     draws = _check_draws(draws)
-    if weights is None:
-        if family not in HEAD_WEIGHTS:
-            raise ValueError(f"family: no training sets of {family!r}; expected mp3d or scannet")
-        weights = HEAD_WEIGHTS[family]
-    head = refiners.get("nopesac-pi", weights=str(weights))
+    sets = {name: preset for name, preset in training_sets().items() if preset.family == family}
+    if not sets:
+        raise ValueError(f"family: no training sets of {family!r}; expected mp3d or scannet")
+    head = refiners.get("nopesac-pi", weights=str(HEAD_WEIGHTS[family] if weights is None else weights))
     data = {}
-    for name, preset in training_sets().items():
-        if preset.family != family:
-            continue
+    for name, preset in sets.items():
         items = [it for seed, pairs in draws for it in generate(preset, pairs, seed, workers=workers)]
         d = _arrays(items)
         results = head.refine_batch([it.problem for it in items])
@@ -203,8 +198,6 @@ def run_nopesac_map_tune(family: str, draws=NOPESAC_MAP_DRAWS, rounds: int = 2, 
         data[name] = d
         if progress:
             print(f"  {name}: {len(items)} pairs, head {_medians(d, d['Rl'], d['tl'])}", flush=True)
-    if not data:
-        raise ValueError(f"family: no training sets of {family!r}; expected mp3d or scannet")
     rot = np.concatenate([Rotation.from_matrix(d["Rl"] @ np.swapaxes(d["Rg"], 1, 2)).as_rotvec() for d in data.values()])
     trans = np.concatenate([d["tl"] - d["tg"] for d in data.values()])
     (nu_r, c_r), (nu_t, c_t) = fit_student_t(rot), fit_student_t(trans)

@@ -16,7 +16,7 @@ with the four prior values (dof and scale, rotation and translation) chosen on t
 ``planegeom tune --nopesac-map`` (``bench.plane_map_tune.run_nopesac_map_tune``); ``Options.map``
 replaces them for every family. A problem whose family has no head weights keeps its initial
 pose with the status "no-weights" (no MAP without the head the priors were sized for). Statuses
-otherwise: "no-matches" (the head's start is the pose), "worse-than-initial" (``worse_than_initial``
+otherwise: "no-matches" (the head's start is the pose), "worse-than-initial" (``worse_than_start``
 against the problem's initial pose) or "ok"; inliers are the correspondences with MAP posterior
 probability above one half; hypotheses and scores are the head's.
 
@@ -28,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from planegeom.camera import MP3D_UP_AXIS
 from planegeom.plane_map import PlaneMapOptions, plane_map
 from planegeom.pose import Pose
@@ -36,7 +38,7 @@ from planegeom.refiners import register
 from planegeom.solvers.upright import upright_axis
 
 from .checkpoint import SHIPPED_WEIGHTS
-from .refiners import PI_WEIGHTS, NopeSACOptions, NopeSACPiRefiner, worse_than_initial
+from .refiners import PI_WEIGHTS, NopeSACOptions, NopeSACPiRefiner, worse_than_start
 
 __all__ = ["HEAD_WEIGHTS", "MAP_OPTIONS", "NopeSACMapOptions", "NopeSACMapRefiner", "UprightNopeSACMapOptions",
            "UprightNopeSACMapRefiner"]
@@ -103,19 +105,18 @@ class NopeSACMapRefiner(NopeSACPiRefiner):
             if r.status != "no-weights":
                 families.setdefault(p.template_set, []).append(i)
         for family, index in sorted(families.items()):
-            started = [dataclasses.replace(problems[i], initial=learned[i].pose) for i in index]
-            R0, t0, n1, d1, n2, d2, valid = pad_problems(started)
+            R0, t0, n1, d1, n2, d2, valid = pad_problems([problems[i] for i in index])
+            R_head = np.stack([learned[i].pose.R for i in index])
+            t_head = np.stack([learned[i].pose.t for i in index])
             options = self.map_options(family)
-            res = plane_map(R0, t0, n1, d1, n2, d2, valid, options=options)
+            res = plane_map(R_head, t_head, n1, d1, n2, d2, valid, options=options)
+            worse = worse_than_start(R0, t0, res.R, res.t, n1, d1, n2, d2, valid)
             for b, i in enumerate(index):
                 m = problems[i].num_matches
+                status = "no-matches" if m == 0 else ("worse-than-initial" if worse[b] else "ok")
                 out[i] = dataclasses.replace(learned[i], pose=Pose.trusted(res.R[b], res.t[b]),
                                              inliers=res.inlier_prob[b, :m] > 0.5,
-                                             iterations=options.iterations if m else 0)
-            worse = worse_than_initial([problems[i] for i in index], [out[i] for i in index])
-            for i, w in zip(index, worse):
-                m = problems[i].num_matches
-                out[i] = dataclasses.replace(out[i], status="no-matches" if m == 0 else ("worse-than-initial" if w else "ok"))
+                                             iterations=options.iterations if m else 0, status=status)
         return out
 
 

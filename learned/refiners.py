@@ -55,7 +55,7 @@ from .checkpoint import SHIPPED_WEIGHTS, load_weights
 from .geometry import post_filter
 from .pose_head import NUM_QUERIES
 
-__all__ = ["NopeSACOptions", "NopeSACRefiner", "worse_than_initial", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
+__all__ = ["NopeSACOptions", "NopeSACRefiner", "worse_than_initial", "worse_than_start", "NopeSACSoftRefiner", "NopeSACAvgRefiner",
            "NopeSACMinCostRefiner", "NopeSACMaxScoreRefiner", "NopeSACClsRefiner", "NopeSACPiRefiner",
            "NopeSACNoAimRefiner", "NopeSACNoWarpRefiner", "PI_WEIGHTS", "NOAIM_WEIGHTS", "NOWARP_WEIGHTS"]
 
@@ -112,17 +112,22 @@ def _shipped(family: str, shipped: dict) -> str | None:
     return str(path) if path is not None and path.is_file() else None
 
 
-def worse_than_initial(problems, results) -> np.ndarray:
-    """(B,) bool: the result's pose explains the problem's matched planes worse than its initial pose,
-    both the rotation and the translation costs (``plane_costs``, summed over the matches) being higher.
-    False for problems without matches."""
-    R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
-    R = np.stack([R0, np.stack([r.pose.R for r in results])], axis=1)
-    t = np.stack([t0, np.stack([r.pose.t for r in results])], axis=1)
-    cost_r, cost_t = plane_costs(R, t, n1, d1, n2, d2, valid)
+def worse_than_start(R0, t0, R, t, n1, d1, n2, d2, valid) -> np.ndarray:
+    """(B,) bool: the poses R (B, 3, 3), t (B, 3) explain the padded correspondences n1, n2 (B, M, 3), d1,
+    d2, valid (B, M) (``pad_problems``) worse than the start poses R0, t0, both the rotation and the
+    translation totals of ``plane_costs`` being higher. False for problems without matches."""
+    cost_r, cost_t = plane_costs(np.stack([R0, R], axis=1), np.stack([t0, t], axis=1), n1, d1, n2, d2, valid)
     total_r, total_t = (np.add.accumulate(c, axis=-1)[..., -1] if c.shape[-1] else np.zeros(c.shape[:-1])
                         for c in (cost_r, cost_t))  # in index order: independent of the batch's padding
     return (total_r[:, 1] > total_r[:, 0]) & (total_t[:, 1] > total_t[:, 0]) & valid.any(axis=1)
+
+
+def worse_than_initial(problems, results) -> np.ndarray:
+    """(B,) bool: the result's pose explains the problem's matched planes worse than its initial pose
+    (``worse_than_start``)."""
+    R0, t0, n1, d1, n2, d2, valid = pad_problems(problems)
+    return worse_than_start(R0, t0, np.stack([r.pose.R for r in results]), np.stack([r.pose.t for r in results]),
+                            n1, d1, n2, d2, valid)
 
 
 class NopeSACRefiner(Refiner):

@@ -58,6 +58,7 @@ from .camera import MP3D_IMAGE_SIZE, MP3D_K, MP3D_UP_AXIS, pixel_rays, scale_int
 from .problem import PairProblem, RefineResult, pad_problems
 from .ransac import RansacOptions, RansacResult, ransac_planes
 from .rotations import (
+    left_jacobian,
     matrix_to_quat_wxyz,
     project_to_so3,
     quat_wxyz_to_matrix,
@@ -149,6 +150,7 @@ __all__ = [
     "rotation_between",
     "rotation_error_deg",
     "rotation_mean",
+    "left_jacobian",
     "RotationFit",
     "sinkhorn",
     "SoftInlierScorer",

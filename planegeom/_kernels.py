@@ -179,6 +179,32 @@ def rotation_between(a, b, then=None):
     return out
 
 
+def left_jacobian(w):
+    """J_l(omega) (3, 3, *S) for rotation vectors w (3, *S), with Exp(omega + d) = Exp(J_l d) Exp(omega) to
+    first order: I + a [w]x + b [w]x^2, a = (1 - cos t) / t^2, b = (t - sin t) / t^3 (series near 0).
+    Hand-written: scipy has no SO(3) Jacobians. Public form: ``planegeom.rotations.left_jacobian``."""
+    th2 = np.add.reduce(w * w, axis=0)
+    small = th2 < 1e-8
+    safe = np.where(small, 1.0, th2)
+    th = np.sqrt(safe)
+    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / safe)
+    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - np.sin(th)) / (th * safe))
+    # [w]x^2 = w w^T - |w|^2 I
+    J = b * w[:, None] * w[None]
+    aw = a * w
+    diag = 1.0 - b * th2
+    J[0, 0] += diag
+    J[1, 1] += diag
+    J[2, 2] += diag
+    J[0, 1] -= aw[2]
+    J[1, 0] += aw[2]
+    J[0, 2] += aw[1]
+    J[2, 0] -= aw[1]
+    J[1, 2] -= aw[0]
+    J[2, 1] += aw[0]
+    return J
+
+
 def polar_newton(Y, max_iterations: int = 30):
     """Orthogonal polar factor of Y (3, 3, *S) by the scaled Newton iteration.
 

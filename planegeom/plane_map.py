@@ -59,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import _kernels as kern
 from . import _spd
 from . import validate
 from .oneplane_ransac import analytic_hypotheses
@@ -296,32 +297,6 @@ def _student(x2, nu, c2):
     return 0.5 * (nu + 3.0) * np.log1p(x2 / (nu * c2)), (nu + 3.0) / (nu * c2 + x2)
 
 
-def _left_jacobian(w):
-    """J_l(omega) (3, 3, *S) for rotation vectors w (3, *S), with Exp(omega + d) = Exp(J_l d) Exp(omega) to
-    first order: I + a [w]x + b [w]x^2, a = (1 - cos t) / t^2, b = (t - sin t) / t^3 (series near 0).
-    Hand-written: scipy has no SO(3) Jacobians."""
-    th2 = np.add.reduce(w * w, axis=0)
-    small = th2 < 1e-8
-    safe = np.where(small, 1.0, th2)
-    th = np.sqrt(safe)
-    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / safe)
-    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - np.sin(th)) / (th * safe))
-    # [w]x^2 = w w^T - |w|^2 I
-    J = b * w[:, None] * w[None]
-    aw = a * w
-    diag = 1.0 - b * th2
-    J[0, 0] += diag
-    J[1, 1] += diag
-    J[2, 2] += diag
-    J[0, 1] -= aw[2]
-    J[1, 0] += aw[2]
-    J[0, 2] += aw[1]
-    J[2, 0] -= aw[1]
-    J[1, 2] -= aw[0]
-    J[2, 1] += aw[0]
-    return J
-
-
 def _rotvec_matrices(v) -> np.ndarray:
     """Exp of rotation vectors v (3, *S) as (3, 3, *S) (scipy)."""
     shape = v[0].shape
@@ -362,7 +337,7 @@ class _FreeChart:
     def reduce(self, x, g, H, w_r, omega):
         """Gradient (6, K, B) and Hessian (6, 6, K, B) over (omega, t) from those over (delta, t), the priors'
         rotation term included."""
-        J = _left_jacobian(x)                                                           # (3, 3, K, B)
+        J = kern.left_jacobian(x)                                                           # (3, 3, K, B)
         gr = np.empty_like(g)
         gr[:3] = np.add.reduce(J * g[:3, None], axis=0) + w_r * omega
         gr[3:] = g[3:]

@@ -20,6 +20,7 @@ __all__ = [
     "project_to_so3",
     "rotation_mean",
     "rotation_angle_deg",
+    "left_jacobian",
 ]
 
 
@@ -137,3 +138,10 @@ def rotation_mean(R, weights=None, valid=None) -> np.ndarray:
     if np.any(total <= 0):
         raise ValueError("weights: every rotation set needs at least one valid row with positive weight")
     return _rotation_mean(R, w / total[..., None])
+
+
+def left_jacobian(rotvecs) -> np.ndarray:
+    """The left Jacobian J_l (..., 3, 3) of SO(3) at rotation vectors (..., 3), radians:
+    Exp(phi + d) = Exp(J_l(phi) d) Exp(phi) to first order (scipy's ``Rotation`` has no Jacobians)."""
+    w = validate.as_float(rotvecs, "rotvecs", trailing=(3,))
+    return np.moveaxis(kern.left_jacobian(np.moveaxis(w, -1, 0)), (0, 1), (-2, -1))

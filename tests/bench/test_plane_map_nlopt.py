@@ -2,23 +2,11 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 import planegeom as pg
 import planegeom.synth
-from bench.plane_map_nlopt import left_jacobian, nlopt_plane_map, run_nlopt_comparison
+from bench.plane_map_nlopt import nlopt_plane_map, run_nlopt_comparison
 from planegeom.plane_map import plane_map_objective
-
-
-@pytest.mark.parametrize("phi", [np.array([0.3, -0.2, 0.5]), np.array([1e-8, 0.0, 2e-8]), np.array([0.0, 2.9, 0.1])])
-def test_left_jacobian_matches_finite_differences(phi):
-    J = left_jacobian(phi)
-    h = 1e-6
-    for k in range(3):
-        d = np.zeros(3)
-        d[k] = h
-        step = Rotation.from_rotvec(phi + d) * Rotation.from_rotvec(phi).inv()
-        np.testing.assert_allclose(step.as_rotvec() / h, J[:, k], atol=1e-5)
 
 
 def test_nlopt_ends_at_a_stationary_point_below_its_start():

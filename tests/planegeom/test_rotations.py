@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given
 from scipy.spatial.transform import Rotation
 
+import planegeom as pg
 from planegeom.rotations import (
     matrix_to_quat_wxyz,
     project_to_so3,
@@ -437,3 +438,23 @@ def test_rotation_mean_bad_weights(w):
 def test_rotation_mean_bad_valid(valid):
     with pytest.raises(ValueError, match="^valid"):
         rotation_mean(np.stack([I3, I3]), valid=valid)
+
+
+@pytest.mark.parametrize("phi", [np.array([0.3, -0.2, 0.5]), np.array([1e-8, 0.0, 2e-8]), np.array([0.0, 2.9, 0.1])])
+def test_left_jacobian_matches_finite_differences(phi):
+    J = pg.left_jacobian(phi)
+    h = 1e-6
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = h
+        step = Rotation.from_rotvec(phi + d) * Rotation.from_rotvec(phi).inv()
+        np.testing.assert_allclose(step.as_rotvec() / h, J[:, k], atol=1e-5)
+
+
+def test_left_jacobian_batches_and_checks_its_input():
+    phis = np.array([[[0.3, -0.2, 0.5], [0.0, 2.9, 0.1]]])
+    J = pg.left_jacobian(phis)
+    assert J.shape == (1, 2, 3, 3)
+    np.testing.assert_array_equal(J[0, 1], pg.left_jacobian(phis[0, 1]))
+    with pytest.raises(ValueError, match="rotvecs"):
+        pg.left_jacobian([[0.0, np.nan, 0.0]])
